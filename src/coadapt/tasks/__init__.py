@@ -1,0 +1,9 @@
+"""Collaborative tasks: labels, dynamics, rewards and the modes people follow."""
+
+from coadapt.tasks.base import Task, get_task, register_task, task_names
+from coadapt.tasks.carrying import table_carrying
+
+__all__ = ["Task", "get_task", "register_task", "task_names", "table_carrying"]
+from coadapt.tasks.simulate import HumanPolicy, RobotPolicy, Rollout, rollout, simulate, task_arrays
+
+__all__ += ["HumanPolicy", "RobotPolicy", "Rollout", "rollout", "simulate", "task_arrays"]

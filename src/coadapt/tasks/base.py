@@ -1,0 +1,94 @@
+"""The `Task` type: a finite two-agent task as tables of arrays.
+
+Letters: X world states, R robot actions, H human actions, M modes.
+A *mode* is a deterministic policy that gives one human action and one robot
+action in each state (BAM paper, Sec. III).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+
+class Task(NamedTuple):
+    """A finite collaborative task.
+
+    Attributes:
+      name: registry name, e.g. ``"table-carrying"``.
+      state_labels: ``[X]`` labels as they appear in logs.
+      robot_actions: ``[R]`` robot action labels.
+      human_actions: ``[H]`` human action labels.
+      modes: ``[M]`` mode names.
+      next_state: int ``[X, R, H]`` world state after the joint action.
+      reward: float ``[X, R, H]`` reward of the joint action.
+      terminal: bool ``[X]`` absorbing states (a session ends on reaching one).
+      human_mode_action: int ``[M, X]`` the human action of each mode.
+      robot_mode_action: int ``[M, X]`` the robot action of each mode.
+      start_state: index of the state sessions start in.
+      preferred_mode: index of the humans' default (stated) preferred mode.
+      discount: discount factor for planning.
+      max_steps: step limit of a simulated session.
+    """
+
+    name: str
+    state_labels: tuple
+    robot_actions: tuple
+    human_actions: tuple
+    modes: tuple
+    next_state: np.ndarray
+    reward: np.ndarray
+    terminal: np.ndarray
+    human_mode_action: np.ndarray
+    robot_mode_action: np.ndarray
+    start_state: int
+    preferred_mode: int
+    discount: float
+    max_steps: int
+
+    @property
+    def num_states(self) -> int:
+        return len(self.state_labels)
+
+    @property
+    def human_action_mode(self) -> np.ndarray:
+        """int ``[X, H]``: the first mode whose human action this is, or -1."""
+        return _action_mode(self.human_mode_action, len(self.human_actions))
+
+    @property
+    def robot_action_mode(self) -> np.ndarray:
+        """int ``[X, R]``: the first mode whose robot action this is, or -1."""
+        return _action_mode(self.robot_mode_action, len(self.robot_actions))
+
+    def mode_index(self, name: str) -> int:
+        if name not in self.modes:
+            raise ValueError(f"unknown mode {name!r} for task {self.name} (expected one of: {', '.join(self.modes)})")
+        return self.modes.index(name)
+
+
+def _action_mode(mode_action: np.ndarray, num_actions: int) -> np.ndarray:
+    num_modes, num_states = mode_action.shape
+    out = np.full((num_states, num_actions), -1, dtype=np.int32)
+    for m in reversed(range(num_modes)):  # reversed so the first mode wins
+        out[np.arange(num_states), mode_action[m]] = m
+    return out
+
+
+_REGISTRY: dict[str, Callable[..., Task]] = {}
+
+
+def register_task(name: str, factory: Callable[..., Task]) -> None:
+    """Register a task factory under ``name`` (used by the CLI's ``--task``)."""
+    _REGISTRY[name] = factory
+
+
+def task_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def get_task(name: str, **params) -> Task:
+    """The task registered as ``name``, built with ``params``."""
+    if name not in _REGISTRY:
+        raise KeyError(f"unknown task {name!r} (known: {', '.join(task_names())})")
+    return _REGISTRY[name](**params)
