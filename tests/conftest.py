@@ -1,0 +1,30 @@
+"""Strict test setup: CPU, two host devices (for sharding tests), a seed per test."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def key(request):
+    """A PRNG key derived from the test's name: reproducible and distinct per test."""
+    seed = abs(hash(request.node.nodeid)) % (2**31)
+    return jax.random.PRNGKey(seed)
+
+
+@pytest.fixture
+def rng(request):
+    return np.random.default_rng(abs(hash(request.node.nodeid)) % (2**31))
+
+
+@pytest.fixture
+def x64():
+    """Run a test in float64."""
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", False)
