@@ -107,3 +107,24 @@ def test_fixed_robot_against_adaptive_and_stubborn(key):
     assert out.final_state.tolist() == [[4], [10]]
     # the adaptive human: one step at empty history (ccw vs cw, stays), then 6 steps to Goal 1
     np.testing.assert_allclose(out.discounted_return[1, 0], 10 * 0.95**6, rtol=1e-6)
+
+
+def test_mode_oscillation_k1_vs_k3():
+    """BAM paper Fig. 6: after an oscillation, the human returns to their own mode. With
+    k = 1 that looks like adapting to the robot's last mode (belief moves toward adaptive);
+    with k = 3 it is recognised as insisting (belief moves toward non-adaptive)."""
+    task = table_carrying()
+    robot, human = [0, 0, 1, 0], [1, 1, 0, 1]  # cw = 0 (Goal 1), ccw = 1 (Goal 2)
+    s = sessions_from_arrays([[4] * 4], [robot], [human], [[True] * 4], [0], task)
+    grid = jnp.array([0.0, 0.25, 0.5, 0.75, 1.0])
+    mean_shift = {}
+    for k in (1, 3):
+        f = bam.features(s, task, k)
+        lb = jnp.log(jnp.full(5, 0.2))
+        means = []
+        for t in range(4):
+            lb = bam.belief_update(lb, grid, 0.05, f.human_mode_action[0, t], f.robot_mode_action[0, t], human[t], num_actions=2)
+            means.append(float(jnp.exp(lb) @ grid))
+        mean_shift[k] = means[3] - means[2]
+    assert mean_shift[1] > 0.05
+    assert mean_shift[3] < -0.05
