@@ -30,6 +30,7 @@ class Task(NamedTuple):
       preferred_mode: index of the humans' default (stated) preferred mode.
       discount: discount factor for planning.
       max_steps: step limit of a simulated session.
+      goals: ``((name, state), ...)`` the named goal states, for reports.
     """
 
     name: str
@@ -46,6 +47,13 @@ class Task(NamedTuple):
     preferred_mode: int
     discount: float
     max_steps: int
+    goals: tuple = ()
+
+    def goal_state(self, name: str) -> int:
+        for goal, state in self.goals:
+            if goal == name:
+                return int(state)
+        raise KeyError(f"task {self.name} has no goal {name!r}")
 
     @property
     def num_states(self) -> int:

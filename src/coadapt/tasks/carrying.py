@@ -72,6 +72,7 @@ def table_carrying(
         preferred_mode=modes.index(preferred_mode),
         discount=float(discount),
         max_steps=int(max_steps),
+        goals=(("goal1", int(goal1_state)), ("goal2", int(goal2_state))),
     )
 
 
