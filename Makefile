@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(BIN)/coadapt demo --out coadapt-demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q tests notebooks --nbmake-timeout=600 -p no:cacheprovider
+	$(BIN)/python -m pytest -n 2 -q --nbmake --nbmake-timeout=600 -p no:cacheprovider tests notebooks
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow tests -p no:cacheprovider
