@@ -1,0 +1,159 @@
+"""The value of a policy with exact belief tracking: by simulation, and exactly on the lattice.
+
+`evaluate_policy` draws the hidden value from the initial belief and runs episodes
+vectorised (``vmap`` over episodes, ``scan`` over steps), accumulating the expected
+immediate reward ``R(x, a, y)``; the horizon is long enough that the truncated tail is
+below ``tail`` (``gamma ** T * max|V| <= tail``), and that bound widens the interval.
+`evaluate_exact` evaluates a lattice policy on its count lattice (the exact belief MDP of
+the reachable beliefs), with no sampling at all.
+
+Letters: E episodes, T steps, X observed states, Y hidden values, A actions, N nodes.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coadapt.planning.mdp import arrays_only, value_bounds
+from coadapt.planning.momdp import MOMDP
+from coadapt.planning.policy import Policy
+
+
+class PolicyValue(NamedTuple):
+    """A policy's value at the initial belief.
+
+    Attributes:
+      mean: the estimate.
+      ci95: ``(lo, hi)`` 95% interval (normal approximation, widened by the truncated tail).
+      stderr: standard error of the mean (0 when exact).
+      episodes: episodes simulated (0 when exact).
+    """
+
+    mean: float
+    ci95: tuple
+    stderr: float
+    episodes: int
+
+
+def horizon_for(momdp: MOMDP, tail: float = 1e-4) -> int:
+    """Steps ``T`` with ``gamma ** T * max|V| <= tail``."""
+    lo, hi = value_bounds(arrays_only(momdp))
+    vmax = max(abs(float(lo)), abs(float(hi)), 1e-12)
+    return int(np.ceil(np.log(tail / vmax) / np.log(float(momdp.discount))))
+
+
+@partial(jax.jit, static_argnames=("policy", "num_episodes", "horizon"))
+def _simulate(m: MOMDP, policy: Policy, key, num_episodes: int, horizon: int):
+    def episode(key):
+        key_y, key_steps = jax.random.split(key)
+        y0 = jax.random.categorical(key_y, jnp.log(m.initial_belief))
+
+        def step(carry, key):
+            x, y, state, ret, disc = carry
+            key_k, key_y, key_o = jax.random.split(key, 3)
+            a = policy.act(state, x)
+            ret = ret + disc * m.reward[x, a, y]
+            k = jax.random.categorical(key_k, jnp.log(m.branch_prob[x, a, :, y]))
+            x_next = m.successor[x, a, k]
+            if m.hidden_transition is not None:
+                y_next = jax.random.categorical(key_y, jnp.log(m.hidden_transition[x, a, k, y]))
+            else:
+                y_next = y
+            o = jax.random.categorical(key_o, jnp.log(m.observation[x_next, a, y_next]))
+            state = policy.update(state, x, a, k, o)
+            return (x_next, y_next, state, ret, disc * m.discount), None
+
+        carry0 = (m.initial_state, y0, policy.start(policy.init()), jnp.zeros((), m.reward.dtype), jnp.ones((), m.reward.dtype))
+        (_, _, _, ret, _), _ = jax.lax.scan(step, carry0, jax.random.split(key_steps, horizon))
+        return ret
+
+    return jax.vmap(episode)(jax.random.split(key, num_episodes))
+
+
+def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096, horizon: int | None = None,
+                    tail: float = 1e-4) -> PolicyValue:
+    """The value of ``policy`` at the initial belief, by vectorised simulation.
+
+    Args:
+      momdp: the model.
+      policy: a `Policy` (e.g. `solution_policy(sol, m)`, `qmdp_policy(m)`).
+      key: PRNG key.
+      num_episodes: E.
+      horizon: T (default: `horizon_for(momdp, tail)`).
+      tail: bound on the truncated discounted tail, added to the interval.
+
+    Returns:
+      A `PolicyValue` with a 95% interval.
+
+    Example:
+      >>> import jax
+      >>> from coadapt.planning.builders import tiger_momdp
+      >>> from coadapt.planning.policy import qmdp_policy
+      >>> v = evaluate_policy(tiger_momdp(), qmdp_policy(tiger_momdp()), jax.random.PRNGKey(0), 256)
+      >>> v.mean < 0   # opening a door at random is bad
+      True
+    """
+    horizon = horizon_for(momdp, tail) if horizon is None else int(horizon)
+    lo, hi = value_bounds(arrays_only(momdp))
+    tail = float(momdp.discount) ** horizon * max(abs(float(lo)), abs(float(hi)))
+    returns = np.asarray(_simulate(arrays_only(momdp), policy, key, int(num_episodes), horizon), np.float64)
+    mean = float(returns.mean())
+    se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("inf")
+    return PolicyValue(mean, (mean - 1.96 * se - tail, mean + 1.96 * se + tail), se, int(num_episodes))
+
+
+@partial(jax.jit, static_argnames=("max_sweeps",))
+def _lattice_policy_eval(prob, reward, gidx, shift, fixed, fixed_val, actions, discount, tol, max_sweeps: int):
+    """Iterate ``V = R_pi + gamma P_pi V`` on the lattice; ``actions [X, N]``."""
+    def body(carry):
+        v, _, i = carry
+        x, n = v.shape
+        vs = v[:, shift].reshape(x * shift.shape[0], n)
+        nxt = vs[gidx]  # [X, A, K, O, N]
+        q = reward + discount * (prob * nxt).sum(axis=(2, 3))  # [X, A, N]
+        new = jnp.take_along_axis(q, actions[:, None, :], axis=1)[:, 0]
+        new = jnp.where(fixed, fixed_val, new)
+        return new, jnp.abs(new - v).max(), i + 1
+
+    v0 = jnp.where(fixed, fixed_val, 0.0)
+    v, res, _ = jax.lax.while_loop(lambda c: (c[1] > tol) & (c[2] < max_sweeps), body, (v0, jnp.asarray(jnp.inf, v0.dtype), 0))
+    return v, res
+
+
+def evaluate_exact(momdp: MOMDP, solution, tol: float = 1e-7, max_sweeps: int = 100_000) -> PolicyValue:
+    """The exact value of a ``"lattice"`` solution's policy at the initial belief.
+
+    Policy evaluation on the count lattice: ``V(x, n) = R(x, pi, n) + gamma sum_k P(k | x, b_n, pi) V(x'_k, n + e_k)``,
+    with the past-cap nodes at the committed policy's value (as `lattice_policy` acts).
+    The interval is the residual bound ``gamma r / (1 - gamma)``.
+
+    Example:
+      >>> from coadapt.tasks import table_carrying
+      >>> from coadapt.planning.builders import bam_momdp
+      >>> from coadapt.planning.solve import solve
+      >>> m = bam_momdp(table_carrying())
+      >>> sol = solve(m, progress=False)
+      >>> v = evaluate_exact(m, sol)
+      >>> sol.lower_bound - 1e-4 <= v.mean <= sol.upper_bound + 1e-4
+      True
+    """
+    from coadapt.planning.solve import _lattice_arrays
+
+    if solution.method != "lattice":
+        raise ValueError("evaluate_exact: needs a 'lattice' solution (use evaluate_policy for the grid)")
+    m = arrays_only(momdp)
+    dtype = solution.q.dtype
+    arr = _lattice_arrays(m, solution.nodes, jnp.zeros((m.num_states, m.num_hidden)), solution.commit_values, dtype)
+    actions = jnp.argmax(solution.q, axis=2).astype(jnp.int32)  # [X, N]
+    v, res = _lattice_policy_eval(arr.prob, arr.reward, arr.gidx, arr.shift, arr.fixed, arr.fixed_lower, actions,
+                                  arr.discount, jnp.asarray(tol, dtype), max_sweeps=max_sweeps)
+    x0 = int(m.initial_state)
+    val = float(v[x0, 0])
+    g = float(m.discount)
+    err = g * float(res) / (1 - g)
+    return PolicyValue(val, (val - err, val + err), 0.0, 0)

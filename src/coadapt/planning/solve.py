@@ -1,0 +1,369 @@
+"""Jitted value iteration of a MOMDP's belief MDP, with certified bounds.
+
+Two solvers share one interface, `solve`:
+
+* ``"lattice"`` (static hidden value, few distinct likelihood vectors; see
+  `coadapt.planning.lattice`): value iteration over ``(x, n)``, the observed state and
+  the counts that index every reachable belief exactly. Two value tables are iterated
+  together: ``U`` from above (``U_0 = b . V_mdp``) and ``W`` from below
+  (``W_0 = min(0, R_min) / (1 - gamma)``). Every ``U_n`` bounds ``V*`` from above (the
+  Bellman operator is monotone and ``T U_0 <= U_0``); every ``W_n`` satisfies
+  ``W_n <= T W_n``, so the policy greedy in ``W_n`` has value ``>= W_n`` (its lower bound,
+  certified without a separate evaluation).
+* ``"grid"`` (any MOMDP): value iteration over a Freudenthal grid on the belief simplex
+  (`coadapt.planning.grid`), successors' values by barycentric interpolation. Started
+  from ``U_0 = b . V_mdp``, every iterate at the grid points bounds ``V*`` from above,
+  and by convexity so does its interpolation at any belief. The policy (one-step
+  lookahead on ``U``) is evaluated by `coadapt.planning.evaluate`.
+
+Both also report the Bellman residual ``r``: ``|V* - V_{n+1}| <= gamma r / (1 - gamma)``.
+Progress goes to stderr every ``progress_every`` sweeps from inside the loop
+(``jax.debug.callback`` under ``lax.cond``), without leaving jit in between.
+
+Letters: X observed states, Y hidden values, A robot actions, K branches, O observations,
+N nodes (lattice nodes or grid points ``G``), C successor-belief classes.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from functools import partial
+from typing import NamedTuple, Optional, Union
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coadapt.planning import grid as grid_mod
+from coadapt.planning.lattice import Lattice, find_lattice, likelihoods
+from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
+from coadapt.planning.momdp import MOMDP
+
+
+class BeliefGrid(NamedTuple):
+    """The Freudenthal grid a ``"grid"`` solution lives on.
+
+    Attributes:
+      points: ``[G, Y]`` grid beliefs.
+      classes: int32 ``[X, A, K, O]`` successor-belief class of each (x, a, k, o).
+      matrices: ``[C, Y, Y]`` ``b' ∝ b @ matrices[c]`` for each class.
+      index: int32 ``[C, G, Y]`` interpolation vertices of each grid point's successor.
+      weight: ``[C, G, Y]`` their barycentric weights.
+      prob: ``[X, A, K, O, Y]`` ``P(k, o | x, a, y)`` summed over ``y'``.
+    """
+
+    points: jax.Array
+    classes: jax.Array
+    matrices: jax.Array
+    index: jax.Array
+    weight: jax.Array
+    prob: jax.Array
+
+    @property
+    def resolution(self) -> int:
+        """M: the grid's points are multiples of ``1 / M``."""
+        pts = np.asarray(self.points)
+        return int(round(1.0 / pts[pts > 1e-9].min()))
+
+
+class Solution(NamedTuple):
+    """A solved MOMDP.
+
+    Attributes:
+      method: ``"lattice"`` or ``"grid"``.
+      upper: ``[X, N]`` upper bounds of ``V*`` at the nodes.
+      lower: ``[X, N]`` (lattice) certified lower bounds of the policy's value; ``None`` (grid).
+      q: ``[X, N, A]`` the Q values the policy is greedy in (lattice: backed up from
+        ``lower``; grid: from ``upper``).
+      value: the value at the initial belief (lattice: the policy's certified value;
+        grid: the interpolated grid value).
+      upper_bound: certified upper bound of ``V*`` at the initial belief.
+      lower_bound: certified lower bound of the policy's value there (NaN for the grid:
+        use `evaluate_policy`).
+      residual: last Bellman residual (sup norm of the upper table).
+      sweeps: sweeps run.
+      seconds: wall time of the whole solve, compilation included.
+      nodes: the `Lattice` or `BeliefGrid`.
+      commit_policies: (lattice) int32 ``[J, X]`` the known-y optimal policies the robot
+        commits to past the cap.
+      commit_values: (lattice) ``[J, X, Y]`` their values (lower bounds) per hidden value.
+    """
+
+    method: str
+    upper: jax.Array
+    lower: Optional[jax.Array]
+    q: jax.Array
+    value: float
+    upper_bound: float
+    lower_bound: float
+    residual: float
+    sweeps: int
+    seconds: float
+    nodes: Union[Lattice, BeliefGrid]
+    commit_policies: Optional[jax.Array] = None
+    commit_values: Optional[jax.Array] = None
+
+    @property
+    def gap(self) -> float:
+        """``(upper_bound - lower_bound) / |lower_bound|`` (NaN without a lower bound)."""
+        return (self.upper_bound - self.lower_bound) / max(abs(self.lower_bound), 1e-12)
+
+
+def _report(tag, sweep, residual, upper, lower):
+    print(f"[coadapt solve/{tag}] sweep {int(sweep):5d}  residual {float(residual):.3e}  "
+          f"upper {float(upper):.6g}  lower {float(lower):.6g}", file=sys.stderr, flush=True)
+
+
+def _progress(tag, every, i, residual, upper, lower):
+    if every <= 0:
+        return
+    jax.lax.cond(i % every == 0, lambda: jax.debug.callback(partial(_report, tag), i, residual, upper, lower), lambda: None)
+
+
+# --- the lattice solver ----------------------------------------------------------------
+
+
+class _LatticeArrays(NamedTuple):
+    gidx: jax.Array  # int32 [X, A, K, O] successor slab: succ * (D + 1) + class
+    prob: jax.Array  # [X, A, K, O, N] P(k, o | x, b_n, a)
+    reward: jax.Array  # [X, A, N] b_n . R(x, a)
+    shift: jax.Array  # int32 [D + 1, N]
+    fixed: jax.Array  # bool [X, N] terminal or overflow
+    fixed_upper: jax.Array  # [X, N]
+    fixed_lower: jax.Array  # [X, N]
+    upper0: jax.Array  # [X, N]
+    discount: jax.Array  # []
+
+
+def _lattice_backup(arr: _LatticeArrays, v):
+    """``[H, X, N] -> [H, X, A, N]``: Q of each value table (H tables at once)."""
+    h, x, n = v.shape
+    vs = v[:, :, arr.shift].reshape(h, x * arr.shift.shape[0], n)  # [H, X (D+1), N]
+    nxt = vs[:, arr.gidx]  # [H, X, A, K, O, N]
+    return arr.reward[None] + arr.discount * (arr.prob[None] * nxt).sum(axis=(3, 4))  # (fuses better than einsum)
+
+
+@partial(jax.jit, static_argnames=("max_sweeps", "progress_every"))
+def _lattice_vi(arr: _LatticeArrays, x0, tol, gap_tol, max_sweeps: int, progress_every: int):
+    lo = arr.fixed_lower
+
+    def sweep(carry):
+        v, _, _, i = carry
+        q = _lattice_backup(arr, v)
+        new = q.max(axis=2)
+        up = jnp.where(arr.fixed, arr.fixed_upper, jnp.minimum(new[0], v[0]))
+        low = jnp.where(arr.fixed, arr.fixed_lower, jnp.maximum(new[1], v[1]))
+        res_u = jnp.abs(up - v[0]).max()
+        res_l = jnp.abs(low - v[1]).max()
+        _progress("lattice", progress_every, i + 1, res_u, up[x0, 0], low[x0, 0])
+        return jnp.stack([up, low]), res_u, res_l, i + 1
+
+    def cond(carry):
+        v, res_u, res_l, i = carry
+        gap = v[0, x0, 0] - v[1, x0, 0]
+        done = ((res_u <= tol) & (res_l <= tol)) | (gap <= gap_tol * jnp.abs(v[1, x0, 0]))
+        return (i < max_sweeps) & ~done
+
+    inf = jnp.asarray(jnp.inf, arr.prob.dtype)
+    v0 = jnp.stack([jnp.where(arr.fixed, arr.fixed_upper, arr.upper0), lo])
+    v, res_u, _, sweeps = jax.lax.while_loop(cond, sweep, (v0, inf, inf, 0))
+    q = _lattice_backup(arr, v[1:])[0]  # greedy in the certified lower table
+    return v[0], v[1], jnp.moveaxis(q, 1, 2), res_u, sweeps
+
+
+def _lattice_arrays(m: MOMDP, lat: Lattice, v_mdp, sigma_values, dtype) -> _LatticeArrays:
+    lik = likelihoods(m)  # [X, A, K, O, Y]
+    beliefs = np.asarray(lat.beliefs, np.float64)
+    prob = np.einsum("ny,xakoy->xakon", beliefs, lik)
+    reward = np.einsum("ny,xay->xan", beliefs, np.asarray(m.reward, np.float64))
+    d1 = lat.shift.shape[0]
+    gidx = np.asarray(m.successor)[:, :, :, None] * d1 + np.asarray(lat.classes)
+    terminal = np.asarray(m.terminal)
+    fixed = terminal[:, None] | np.asarray(lat.overflow)[None, :]
+    bound = np.einsum("ny,xy->xn", beliefs, np.asarray(v_mdp, np.float64))
+    # past the cap the robot commits to the best known-y policy sigma_j (j = argmax below)
+    commit = np.einsum("ny,jxy->jxn", beliefs, np.asarray(sigma_values, np.float64))  # [J, X, N]
+    fixed_upper = np.where(terminal[:, None], 0.0, bound)
+    fixed_lower = np.where(terminal[:, None], 0.0, commit.max(axis=0))
+    cast = lambda a: jnp.asarray(a, dtype)
+    return _LatticeArrays(
+        jnp.asarray(gidx, jnp.int32), cast(prob), cast(reward), jnp.asarray(lat.shift), jnp.asarray(fixed),
+        cast(fixed_upper), cast(fixed_lower), cast(np.where(terminal[:, None], 0.0, bound)), cast(m.discount),
+    )
+
+
+# --- the Freudenthal-grid solver ---------------------------------------------------------
+
+
+def _transition_matrices(m: MOMDP) -> np.ndarray:
+    """float64 ``[X, A, K, O, Y, Y']``: ``P(k, y', o | x, a, y)``."""
+    x, a, k, y = np.shape(m.branch_prob)
+    bp = np.asarray(m.branch_prob, np.float64)
+    trans = np.broadcast_to(np.eye(y), (x, a, k, y, y)) if m.hidden_transition is None else np.asarray(m.hidden_transition, np.float64)
+    obs = np.asarray(m.observation, np.float64)[np.asarray(m.successor), np.arange(a)[None, :, None]]  # [X, A, K, Y', O]
+    mat = bp[..., :, None] * trans  # [X, A, K, Y, Y']
+    return mat[:, :, :, None] * np.moveaxis(obs, 4, 3)[:, :, :, :, None, :]  # [X, A, K, O, Y, Y']
+
+
+def belief_grid(m: MOMDP, resolution: int, dtype=jnp.float32, decimals: int = 6) -> BeliefGrid:
+    """Precompute the grid, the successor-belief classes and their interpolation tables."""
+    mats = _transition_matrices(m)
+    x, a, k, o, y, _ = mats.shape
+    prob = mats.sum(axis=-1)  # [X, A, K, O, Y]
+    scale = mats.reshape(x, a, k, o, -1).max(axis=-1)
+    unit = mats / np.where(scale > 0, scale, 1.0)[..., None, None]
+    flat = np.round(unit.reshape(-1, y * y), decimals)
+    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
+    classes = np.asarray(inverse).reshape(x, a, k, o).astype(np.int32)
+    points = grid_mod.grid_points(y, resolution)
+    nxt = np.einsum("gy,cyz->cgz", points, uniq.reshape(-1, y, y))  # [C, G, Y']
+    tot = nxt.sum(axis=-1, keepdims=True)
+    nxt = np.where(tot > 0, nxt / np.where(tot > 0, tot, 1.0), 1.0 / y)
+    idx, w = grid_mod.interpolate_many(jnp.asarray(nxt.reshape(-1, y), jnp.float64 if jax.config.jax_enable_x64 else jnp.float32), resolution)
+    c, g = nxt.shape[:2]
+    return BeliefGrid(
+        jnp.asarray(points, dtype), jnp.asarray(classes), jnp.asarray(uniq.reshape(-1, y, y), dtype),
+        jnp.asarray(idx).reshape(c, g, y), jnp.asarray(w, dtype).reshape(c, g, y), jnp.asarray(prob, dtype),
+    )
+
+
+class _GridArrays(NamedTuple):
+    succ: jax.Array  # int32 [X, A, K]
+    classes: jax.Array  # int32 [X, A, K, O]
+    index: jax.Array  # int32 [C, G, Y]
+    weight: jax.Array  # [C, G, Y]
+    prob: jax.Array  # [X, A, K, O, G] P(k, o | x, g, a)
+    reward: jax.Array  # [X, A, G]
+    terminal: jax.Array  # bool [X]
+    upper0: jax.Array  # [X, G]
+    discount: jax.Array
+
+
+def _grid_backup(arr: _GridArrays, v):
+    """``[X, G] -> [X, A, G]``: one-step lookahead at every grid point, interpolated successors."""
+    idx = arr.index[arr.classes]  # [X, A, K, O, G, Y]
+    w = arr.weight[arr.classes]
+    vx = v[arr.succ]  # [X, A, K, G]
+    vals = jnp.take_along_axis(vx[:, :, :, None, None, :], idx.reshape(idx.shape[:4] + (1, -1)), axis=-1)
+    vals = vals.reshape(idx.shape)  # [X, A, K, O, G, Y]
+    nxt = (w * vals).sum(-1)  # [X, A, K, O, G]
+    return arr.reward + arr.discount * jnp.einsum("xakog,xakog->xag", arr.prob, nxt)
+
+
+@partial(jax.jit, static_argnames=("max_sweeps", "progress_every"))
+def _grid_vi(arr: _GridArrays, x0, w0, i0, tol, max_sweeps: int, progress_every: int):
+    def value0(v):
+        return (w0 * v[x0, i0]).sum()
+
+    def sweep(carry):
+        v, _, i = carry
+        new = jnp.where(arr.terminal[:, None], 0.0, jnp.minimum(_grid_backup(arr, v).max(axis=1), v))
+        res = jnp.abs(new - v).max()
+        _progress("grid", progress_every, i + 1, res, value0(new), jnp.nan)
+        return new, res, i + 1
+
+    inf = jnp.asarray(jnp.inf, arr.prob.dtype)
+    v, res, sweeps = jax.lax.while_loop(lambda c: (c[2] < max_sweeps) & (c[1] > tol), sweep, (arr.upper0, inf, 0))
+    q = jnp.moveaxis(_grid_backup(arr, v), 1, 2)
+    return v, q, res, sweeps
+
+
+def _grid_arrays(m: MOMDP, grid: BeliefGrid, v_mdp, dtype) -> _GridArrays:
+    points = np.asarray(grid.points, np.float64)
+    prob = np.einsum("gy,xakoy->xakog", points, np.asarray(grid.prob, np.float64))
+    reward = np.einsum("gy,xay->xag", points, np.asarray(m.reward, np.float64))
+    terminal = np.asarray(m.terminal)
+    upper0 = np.where(terminal[:, None], 0.0, np.einsum("gy,xy->xg", points, np.asarray(v_mdp, np.float64)))
+    cast = lambda a: jnp.asarray(a, dtype)
+    return _GridArrays(jnp.asarray(m.successor), grid.classes, grid.index, cast(grid.weight), cast(prob), cast(reward),
+                       jnp.asarray(terminal), cast(upper0), cast(m.discount))
+
+
+# --- the public entry point --------------------------------------------------------------
+
+
+def solve(
+    momdp: MOMDP,
+    resolution: int = 10,
+    *,
+    method: str = "auto",
+    cap: Optional[int] = None,
+    tol: float = 1e-6,
+    gap_tol: float = 1e-4,
+    max_sweeps: int = 5000,
+    dtype=jnp.float32,
+    progress: bool = True,
+    progress_every: int = 100,
+    max_dims: int = 2,
+) -> Solution:
+    """Solve a MOMDP's belief MDP by jitted value iteration, with certified bounds.
+
+    Args:
+      momdp: the model.
+      resolution: M, the Freudenthal grid's resolution (``"grid"``).
+      method: ``"lattice"``, ``"grid"`` or ``"auto"`` (the lattice when the hidden value
+        is static and there are at most ``max_dims`` distinct informative likelihood vectors).
+      cap: largest count per lattice axis (default: chosen from the discount, see below).
+      tol: stop when the Bellman residual (sup norm) is below this.
+      gap_tol: (lattice) stop when ``(upper - lower) / |lower|`` at the initial belief is below this.
+      max_sweeps: static cap on the sweeps.
+      dtype: ``jnp.float32`` (default) or ``jnp.float64`` (runs with x64 enabled).
+      progress: print the residual and bounds to stderr every ``progress_every`` sweeps.
+      max_dims: largest lattice dimension ``"auto"`` accepts.
+
+    Returns:
+      A `Solution`.
+
+    Example:
+      >>> from coadapt.tasks import table_carrying
+      >>> from coadapt.planning.builders import bam_momdp
+      >>> sol = solve(bam_momdp(table_carrying()), progress=False)
+      >>> sol.method, sol.gap < 1e-3, sol.upper_bound >= sol.lower_bound
+      ('lattice', True, True)
+    """
+    if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
+        with jax.enable_x64(True):
+            return solve(momdp, resolution, method=method, cap=cap, tol=tol, gap_tol=gap_tol, max_sweeps=max_sweeps,
+                         dtype=dtype, progress=progress, progress_every=progress_every, max_dims=max_dims)
+    start = time.perf_counter()
+    every = progress_every if progress else 0
+    cast = lambda a: jnp.asarray(a, dtype)
+    m = arrays_only(momdp)._replace(branch_prob=cast(momdp.branch_prob), observation=cast(momdp.observation), reward=cast(momdp.reward),
+                       discount=cast(momdp.discount), initial_belief=cast(momdp.initial_belief),
+                       hidden_transition=None if momdp.hidden_transition is None else cast(momdp.hidden_transition))
+    mdp = mdp_values(m, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
+    v_mdp = mdp.v
+    x0 = int(m.initial_state)
+    lat = None
+    if method in ("auto", "lattice"):
+        if cap is None:
+            cap = default_cap(float(m.discount))
+        lat = find_lattice(m, cap, max_dims=max_dims if method == "auto" else 8)
+        if lat is None and method == "lattice":
+            raise ValueError("solve(method='lattice'): the MOMDP has no count lattice (moving hidden value or too many likelihood classes)")
+    if lat is not None:
+        sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies
+        sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
+        arr = _lattice_arrays(m, lat, mdp.v, sigma_values, dtype)
+        up, low, q, res, sweeps = _lattice_vi(arr, x0, cast(tol), cast(gap_tol), max_sweeps=max_sweeps, progress_every=every)
+        ub, lb = float(up[x0, 0]), float(low[x0, 0])
+        return Solution("lattice", up, low, q, lb, ub, lb, float(res), int(sweeps), time.perf_counter() - start, lat,
+                        sigma.astype(jnp.int32), sigma_values)
+    if method not in ("auto", "grid"):
+        raise ValueError(f"solve: unknown method {method!r} (expected auto, lattice or grid)")
+    bgrid = belief_grid(m, resolution, dtype)
+    arr = _grid_arrays(m, bgrid, v_mdp, dtype)
+    i0, w0 = grid_mod.interpolate(cast(m.initial_belief), resolution)
+    v, q, res, sweeps = _grid_vi(arr, x0, w0, i0, cast(tol), max_sweeps=max_sweeps, progress_every=every)
+    value = float((w0 * v[x0, i0]).sum())
+    return Solution("grid", v, None, q, value, value, float("nan"), float(res), int(sweeps), time.perf_counter() - start, bgrid)
+
+
+def default_cap(discount: float) -> int:
+    """Lattice cap from the discount: 16 at ``gamma = 0.95``, growing as ``(1 - gamma) ** -0.5``.
+
+    Measured on table carrying: cap 16 gives a certified gap of 0.03% at ``gamma = 0.95``
+    (11 angles), cap 28 gives 0.03% at ``gamma = 0.983`` (43 angles).
+    """
+    return int(np.clip(np.ceil(16.0 * np.sqrt(0.05 / max(1.0 - discount, 1e-6))), 12, 64))
