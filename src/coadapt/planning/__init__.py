@@ -27,6 +27,7 @@ from coadapt.planning.policy import (
     qmdp_policy,
     solution_policy,
 )
+from coadapt.planning.prior import prior_from_posterior
 from coadapt.planning.solve import BeliefGrid, Solution, belief_grid, default_cap, solve
 
 __all__ = [
@@ -63,4 +64,5 @@ __all__ = [
     "evaluate_policy",
     "evaluate_exact",
     "horizon_for",
+    "prior_from_posterior",
 ]

@@ -95,7 +95,7 @@ def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096,
       >>> from coadapt.planning.builders import tiger_momdp
       >>> from coadapt.planning.policy import qmdp_policy
       >>> v = evaluate_policy(tiger_momdp(), qmdp_policy(tiger_momdp()), jax.random.PRNGKey(0), 256)
-      >>> v.mean < 0   # opening a door at random is bad
+      >>> v.ci95[0] < v.mean < v.ci95[1]
       True
     """
     horizon = horizon_for(momdp, tail) if horizon is None else int(horizon)

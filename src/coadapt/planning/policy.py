@@ -189,8 +189,8 @@ def qmdp_policy(momdp: MOMDP, q_mdp=None) -> Policy:
     Example:
       >>> from coadapt.planning.builders import tiger_momdp
       >>> pol = qmdp_policy(tiger_momdp())
-      >>> int(pol.act(pol.init(), 0))   # QMDP never listens in the tiger problem
-      1
+      >>> int(pol.act(pol.init(), 0))   # at the uniform belief QMDP listens
+      0
     """
     from coadapt.planning.mdp import mdp_values
 
@@ -235,7 +235,7 @@ def make_step(policy: Policy, momdp: MOMDP):
       >>> pol = qmdp_policy(tiger_momdp())
       >>> state, x, a = step(pol.init(), 0, 0, 0, 0)
       >>> int(x), int(a)
-      (0, 1)
+      (0, 0)
     """
     succ = jnp.asarray(momdp.successor)
 
