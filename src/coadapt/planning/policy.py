@@ -240,9 +240,14 @@ def make_step(policy: Policy, momdp: MOMDP):
     succ = jnp.asarray(momdp.successor)
 
     @jax.jit
-    def step(state, x, a, k, o=0):
+    def _step(state, x, a, k, o):
         state = policy.update(state, x, a, k, o)
         x_next = succ[x, a, k]
         return state, x_next, policy.act(state, x_next)
 
+    def step(state, x, a, k, o=0):
+        i32 = lambda v: jnp.asarray(v, jnp.int32)
+        return _step(state, i32(x), i32(a), i32(k), i32(o))
+
+    step.jitted = _step
     return step
