@@ -10,6 +10,7 @@ Typical use::
     policy = solution_policy(sol, m)  # acts on exact beliefs
 """
 
+from coadapt.planning.baselines import bam_baselines, fixed_actions, follow_actions
 from coadapt.planning.builders import BamStates, bam_momdp, bam_states, state_index, tiger_momdp
 from coadapt.planning.evaluate import PolicyValue, evaluate_exact, evaluate_policy, horizon_for
 from coadapt.planning.grid import grid_points, interpolate, num_grid_points
@@ -65,4 +66,7 @@ __all__ = [
     "evaluate_exact",
     "horizon_for",
     "prior_from_posterior",
+    "bam_baselines",
+    "fixed_actions",
+    "follow_actions",
 ]
