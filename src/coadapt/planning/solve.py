@@ -290,7 +290,7 @@ def solve(
     method: str = "auto",
     cap: Optional[int] = None,
     tol: float = 1e-6,
-    gap_tol: float = 1e-4,
+    gap_tol: float = 5e-4,
     max_sweeps: int = 5000,
     dtype=jnp.float32,
     progress: bool = True,

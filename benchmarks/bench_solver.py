@@ -1,0 +1,126 @@
+"""Benchmark the MOMDP solver; every figure is measured in this one run.
+
+Prints, for the default table-carrying MOMDP (k = 3, 5 alphas, eps = 0.05) and the
+long-horizon variant (43 angles, start 19, gamma = 0.95 ** (1/3)):
+
+* the whole solve time including compilation (first call in this process) and the
+  certified gap it reaches (targets: < 2 s and < 20 s to a 0.1% gap);
+* the time per sweep of the jitted lattice sweep and of a plain NumPy implementation of
+  the same sweep (`numpy_sweep`, the reference kept here), and their ratio (target >= 20x);
+* the bytes one sweep must move (read the probability and reward tables and both value
+  tables, write both value tables) against the copy bandwidth of a large NumPy copy;
+* the latency of the jitted robot step (belief update, next state, next action).
+
+Run: ``python benchmarks/bench_solver.py`` (CPU; ``JAX_PLATFORMS`` as you like).
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coadapt.planning import bam_momdp, evaluate_exact, make_step, solution_policy, solve
+from coadapt.planning.lattice import find_lattice
+from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
+from coadapt.planning.solve import _lattice_arrays, _lattice_vi
+from coadapt.tasks import table_carrying
+
+
+def numpy_sweep(v, prob, reward, gidx, shift, fixed, fixed_upper, fixed_lower, discount):
+    """The lattice sweep in plain NumPy (reference): the same algorithm as `_lattice_vi`'s body.
+
+    ``v [2, X, N]`` (upper, lower) -> the next ``[2, X, N]``.
+    """
+    h, x, n = v.shape
+    vs = v[:, :, shift].reshape(h, x * shift.shape[0], n)  # shifted copies per class
+    nxt = vs[:, gidx]  # [2, X, A, K, O, N]
+    q = reward[None] + discount * (prob[None] * nxt).sum(axis=(3, 4))  # [2, X, A, N]
+    new = q.max(axis=2)
+    up = np.where(fixed, fixed_upper, np.minimum(new[0], v[0]))
+    low = np.where(fixed, fixed_lower, np.maximum(new[1], v[1]))
+    return np.stack([up, low])
+
+
+def copy_bandwidth(num_bytes: int = 512 * 2**20, repeats: int = 5) -> float:
+    """Bytes per second moved (read + write) by ``np.copyto`` of a large array."""
+    src = np.ones(num_bytes // 4, np.float32)
+    dst = np.empty_like(src)
+    np.copyto(dst, src)
+    best = min(_timed(lambda: np.copyto(dst, src)) for _ in range(repeats))
+    return 2 * src.nbytes / best
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def sweep_figures(m, cap, sweeps: int = 40):
+    """Per-sweep seconds of the jitted and the NumPy lattice sweep, and the bytes a sweep moves."""
+    mm = arrays_only(m)
+    mdp = mdp_values(mm)
+    sigma = jnp.argmax(mdp.q, axis=1).T
+    lat = find_lattice(mm, cap)
+    arr = _lattice_arrays(mm, lat, mdp.v, policy_values(mm, sigma), jnp.float32)
+    x0 = int(mm.initial_state)
+    never = jnp.asarray(-1.0, jnp.float32)
+    run = lambda n: jax.block_until_ready(_lattice_vi(arr, x0, never, never, max_sweeps=n, progress_every=0))
+    run(sweeps), run(2 * sweeps)  # compile both
+    jax_per_sweep = (min(_timed(lambda: run(2 * sweeps)) for _ in range(3)) - min(_timed(lambda: run(sweeps)) for _ in range(3))) / sweeps
+    a = {k: np.asarray(v) for k, v in arr._asdict().items()}
+    v = np.stack([np.where(a["fixed"], a["fixed_upper"], a["upper0"]), a["fixed_lower"]])
+    args = (a["prob"], a["reward"], a["gidx"], a["shift"], a["fixed"], a["fixed_upper"], a["fixed_lower"], float(a["discount"]))
+    numpy_sweep(v, *args)
+    np_per_sweep = min(_timed(lambda: numpy_sweep(v, *args)) for _ in range(3))
+    moved = a["prob"].nbytes + a["reward"].nbytes + 2 * 2 * v[0].nbytes  # read tables + read/write 2 value tables
+    return jax_per_sweep, np_per_sweep, moved, a["prob"].shape
+
+
+def step_latency(m, sol, calls: int = 2000) -> float:
+    """Seconds per call of the jitted control-loop step (update belief, move, act)."""
+    pol = solution_policy(sol, m)
+    step = make_step(pol, m)
+    state = pol.init()
+    out = step(state, 0, 0, 1)
+    jax.block_until_ready(out)
+    t0 = time.perf_counter()
+    for i in range(calls):
+        out = step(state, 0, 0, i % 2)
+        jax.block_until_ready(out)
+    return (time.perf_counter() - t0) / calls
+
+
+def main():
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {jax.device_count()} device(s)")
+    bw = copy_bandwidth()
+    print(f"copy bandwidth (np.copyto of 512 MiB, read + write): {bw / 1e9:.1f} GB/s")
+    cases = {
+        "default (11 angles, gamma 0.95)": table_carrying(),
+        "long horizon (43 angles, gamma 0.983)": table_carrying(num_angles=43, start_state=19, discount=0.95 ** (1 / 3)),
+    }
+    for name, task in cases.items():
+        t0 = time.perf_counter()
+        m = bam_momdp(task, k=3)
+        build = time.perf_counter() - t0
+        sol = solve(m, progress=False)  # first call: includes compilation
+        exact = evaluate_exact(m, sol)
+        print(f"\n== {name}: X = {m.num_states} observed states, Y = {m.num_hidden}, lattice cap {sol.nodes.cap} "
+              f"({sol.upper.shape[1]} nodes per state)")
+        print(f"build MOMDP                 {build:8.3f} s")
+        print(f"solve (incl. compilation)   {sol.seconds:8.3f} s   {sol.sweeps} sweeps, residual {sol.residual:.2e}")
+        print(f"bounds at the start         lower {sol.lower_bound:.6f}  upper {sol.upper_bound:.6f}  "
+              f"gap {100 * sol.gap:.4f}%   (exact policy value {exact.mean:.6f})")
+        t_jax, t_np, moved, shape = sweep_figures(m, sol.nodes.cap)
+        print(f"sweep, jitted JAX           {1e3 * t_jax:8.3f} ms")
+        print(f"sweep, NumPy reference      {1e3 * t_np:8.3f} ms   ratio {t_np / t_jax:6.1f}x")
+        print(f"bytes per sweep             {moved / 1e6:8.2f} MB  -> at copy bandwidth {1e3 * moved / bw:.3f} ms "
+              f"({moved / t_jax / 1e9:.1f} GB/s achieved, {100 * moved / t_jax / bw:.0f}% of copy)")
+        print(f"robot step latency          {1e6 * step_latency(m, sol):8.1f} us")
+
+
+if __name__ == "__main__":
+    main()
