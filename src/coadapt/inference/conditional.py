@@ -51,32 +51,29 @@ def _chunk_draws(key, a, b, eps, rows, row_of_participant, layout, nodes):
     tail_lo = ll[..., 0] + a_[..., 0] * nodes.log_a[0] - jnp.log(a_[..., 0])
     tail_hi = ll[..., -1] + b_[..., 0] * nodes.log_b[-1] - jnp.log(b_[..., 0])
     inner = log_g[..., 1:-1]
-    log_cell = jnp.log(h) + jnp.logaddexp(inner[..., :-1], inner[..., 1:]) - jnp.log(2.0)
-    log_mass = jnp.concatenate([tail_lo[..., None], log_cell, tail_hi[..., None]], axis=-1)  # [Dc, U, Q-1]
-    log_mass = log_mass - jnp.max(log_mass, axis=-1, keepdims=True)
-    cum = jnp.cumsum(jnp.exp(log_mass), axis=-1)
-    cum = cum / cum[..., -1:]
+    top = jnp.maximum(jnp.max(inner, axis=-1), jnp.maximum(tail_lo, tail_hi))[..., None]
+    g = jnp.exp(inner - top)
+    mass = jnp.concatenate([jnp.exp(tail_lo[..., None] - top), 0.5 * h * (g[..., :-1] + g[..., 1:]),
+                            jnp.exp(tail_hi[..., None] - top)], axis=-1)  # [Dc, U, Q-1]
+    cum = jax.lax.associative_scan(jnp.add, mass, axis=-1)
     num_d, num_u, num_cells = cum.shape
     num_p = row_of_participant.shape[0]
-    key_u, key_w = jax.random.split(key)
-    value = jax.random.uniform(key_u, (num_d, num_p))
+    key_u = key
     base = (jnp.arange(num_d)[:, None] * num_u + row_of_participant[None, :]) * num_cells
     flat = cum.reshape(-1)
+    value = jax.random.uniform(key_u, (num_d, num_p)) * flat[base + num_cells - 1]
     cell = _search(flat, base, value, num_cells)
     before = jnp.where(cell > 0, flat[base + cell - 1], 0.0)
     w = jnp.clip((value - before) / jnp.maximum(flat[base + cell] - before, 1e-30), 0.0, 1.0)
     # position inside an interior cell j (between inner nodes j-1 and j): exact for linear density
     j = jnp.clip(cell - 1, 0, inner.shape[-1] - 2)
-    g_flat = inner.reshape(-1)
+    g_flat = g.reshape(-1)
     gbase = (jnp.arange(num_d)[:, None] * num_u + row_of_participant[None, :]) * inner.shape[-1]
-    l0, l1 = g_flat[gbase + j], g_flat[gbase + j + 1]
-    top = jnp.maximum(l0, l1)
-    f0, f1 = jnp.exp(l0 - top), jnp.exp(l1 - top)
+    f0, f1 = g_flat[gbase + j], g_flat[gbase + j + 1]
     s = w * (f0 + f1) / (f0 + jnp.sqrt(jnp.maximum(f0**2 + w * (f1**2 - f0**2), 0.0)))
     t = nodes.t[1 + j] + jnp.clip(s, 0.0, 1.0) * h
     alpha = jax.nn.sigmoid(math.pi * jnp.sinh(t))
     alpha = jnp.where(cell == 0, 0.0, jnp.where(cell == num_cells - 1, 1.0, alpha))
-    del key_w
     return alpha
 
 

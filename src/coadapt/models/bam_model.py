@@ -211,7 +211,7 @@ class Nodes(NamedTuple):
     t: jax.Array
 
 
-def quadrature_nodes(num_nodes: int = 256, t_max: float = 6.0) -> Nodes:
+def quadrature_nodes(num_nodes: int = 128, t_max: float = 3.5) -> Nodes:
     """Nodes ``alpha = sigmoid(pi sinh t)``, ``t`` uniform on ``[-t_max, t_max]``, plus tails.
 
     The mass below the first node is ``∫_0^{a_lo} a^(A-1) (1-a)^(B-1) da ≈ a_lo^A / A``
@@ -335,9 +335,10 @@ def bam_counts(
     """
     eps_v = _eps_site(eps)
     if data is None:
+        if alpha_prior == "hierarchical":
+            a, b = beta_params(*_hyper_sites())
         with numpyro.plate("participant", num_participants):
             if alpha_prior == "hierarchical":
-                a, b = beta_params(*_hyper_sites())
                 numpyro.sample("alpha", dist.Beta(a, b))
             elif alpha_prior == "uniform":
                 numpyro.sample("alpha", dist.Uniform(0.0, 1.0))
@@ -386,9 +387,10 @@ def bam_steps(feats: bam.Features, human_action=None, *, alpha_prior: str = "hie
       (2, 1, 2)
     """
     eps_v = _eps_site(eps)
+    if alpha_prior == "hierarchical":
+        a, b = beta_params(*_hyper_sites())
     with numpyro.plate("participant", feats.num_participants):
         if alpha_prior == "hierarchical":
-            a, b = beta_params(*_hyper_sites())
             alpha = numpyro.sample("alpha", dist.Beta(a, b))
         elif alpha_prior == "uniform":
             alpha = numpyro.sample("alpha", dist.Uniform(0.0, 1.0))
