@@ -326,3 +326,25 @@ def test_prior_from_arviz_posterior():
                                     "alpha_concentration": rng.uniform(1, 10, size=(2, 50))})
     p = prior_from_posterior(idata, [0.0, 0.5, 1.0])
     assert p.shape == (3,) and p.sum() == pytest.approx(1.0) and np.all(p > 0)
+
+
+# --- scale: chunked sweeps and sharded tables ------------------------------------------------
+
+
+def test_chunked_and_sharded_sweeps_agree_with_plain_ones():
+    from coadapt.planning import bam_momdp
+    from coadapt.tasks import table_carrying
+
+    assert jax.device_count() == 2  # conftest: two host devices
+    m = bam_momdp(table_carrying())
+    plain = solve(m, progress=False)
+    for kw in (dict(chunks=3), dict(devices="all"), dict(chunks=2, devices="all")):
+        other = solve(m, progress=False, **kw)
+        np.testing.assert_allclose(np.asarray(other.upper), np.asarray(plain.upper), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(other.lower), np.asarray(plain.lower), atol=1e-5)
+        assert other.upper.shape == plain.upper.shape
+    small = tiny_static_momdp()
+    plain = solve(small, resolution=8, method="grid", progress=False, tol=1e-6)
+    for kw in (dict(chunks=2), dict(devices="all")):
+        other = solve(small, resolution=8, method="grid", progress=False, tol=1e-6, **kw)
+        np.testing.assert_allclose(np.asarray(other.upper), np.asarray(plain.upper), atol=1e-5)

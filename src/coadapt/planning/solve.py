@@ -39,6 +39,7 @@ from coadapt.planning import grid as grid_mod
 from coadapt.planning.lattice import Lattice, find_lattice, likelihoods
 from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
 from coadapt.planning.momdp import MOMDP
+from coadapt.planning.scale import chunked_map, num_chunks, pad_axis0, padded_size, shard_states, state_mesh
 
 
 class BeliefGrid(NamedTuple):
@@ -136,21 +137,28 @@ class _LatticeArrays(NamedTuple):
     discount: jax.Array  # []
 
 
-def _lattice_backup(arr: _LatticeArrays, v):
-    """``[H, X, N] -> [H, X, A, N]``: Q of each value table (H tables at once)."""
+def _lattice_backup(arr: _LatticeArrays, v, chunks: int = 1):
+    """``[H, X, N] -> [H, X, A, N]``: Q of each value table (H tables at once), in ``chunks`` blocks of states."""
     h, x, n = v.shape
     vs = v[:, :, arr.shift].reshape(h, x * arr.shift.shape[0], n)  # [H, X (D+1), N]
-    nxt = vs[:, arr.gidx]  # [H, X, A, K, O, N]
-    return arr.reward[None] + arr.discount * (arr.prob[None] * nxt).sum(axis=(3, 4))  # (fuses better than einsum)
+
+    def block(gidx, prob, reward):
+        nxt = vs[:, gidx]  # [H, Xb, A, K, O, N]
+        return reward[None] + arr.discount * (prob[None] * nxt).sum(axis=(3, 4))  # (fuses better than einsum)
+
+    if chunks == 1:
+        return block(arr.gidx, arr.prob, arr.reward)
+    out = chunked_map(lambda *b: jnp.moveaxis(block(*b), 0, 1), (arr.gidx, arr.prob, arr.reward), chunks)
+    return jnp.moveaxis(out, 1, 0)
 
 
-@partial(jax.jit, static_argnames=("max_sweeps", "progress_every"))
-def _lattice_vi(arr: _LatticeArrays, x0, tol, gap_tol, max_sweeps: int, progress_every: int):
+@partial(jax.jit, static_argnames=("max_sweeps", "progress_every", "chunks"))
+def _lattice_vi(arr: _LatticeArrays, x0, tol, gap_tol, max_sweeps: int, progress_every: int, chunks: int = 1):
     lo = arr.fixed_lower
 
     def sweep(carry):
         v, _, _, i = carry
-        q = _lattice_backup(arr, v)
+        q = _lattice_backup(arr, v, chunks)
         new = q.max(axis=2)
         up = jnp.where(arr.fixed, arr.fixed_upper, jnp.minimum(new[0], v[0]))
         low = jnp.where(arr.fixed, arr.fixed_lower, jnp.maximum(new[1], v[1]))
@@ -168,11 +176,11 @@ def _lattice_vi(arr: _LatticeArrays, x0, tol, gap_tol, max_sweeps: int, progress
     inf = jnp.asarray(jnp.inf, arr.prob.dtype)
     v0 = jnp.stack([jnp.where(arr.fixed, arr.fixed_upper, arr.upper0), lo])
     v, res_u, _, sweeps = jax.lax.while_loop(cond, sweep, (v0, inf, inf, 0))
-    q = _lattice_backup(arr, v[1:])[0]  # greedy in the certified lower table
+    q = _lattice_backup(arr, v[1:], chunks)[0]  # greedy in the certified lower table
     return v[0], v[1], jnp.moveaxis(q, 1, 2), res_u, sweeps
 
 
-def _lattice_arrays(m: MOMDP, lat: Lattice, v_mdp, sigma_values, dtype) -> _LatticeArrays:
+def _lattice_arrays(m: MOMDP, lat: Lattice, v_mdp, sigma_values, dtype, pad_to: int = 0) -> _LatticeArrays:
     lik = likelihoods(m)  # [X, A, K, O, Y]
     beliefs = np.asarray(lat.beliefs, np.float64)
     prob = np.einsum("ny,xakoy->xakon", beliefs, lik)
@@ -186,10 +194,17 @@ def _lattice_arrays(m: MOMDP, lat: Lattice, v_mdp, sigma_values, dtype) -> _Latt
     commit = np.einsum("ny,jxy->jxn", beliefs, np.asarray(sigma_values, np.float64))  # [J, X, N]
     fixed_upper = np.where(terminal[:, None], 0.0, bound)
     fixed_lower = np.where(terminal[:, None], 0.0, commit.max(axis=0))
+    upper0 = np.where(terminal[:, None], 0.0, bound)
+    if pad_to > len(terminal):  # absorbing padding states of value 0 (for chunks and shards)
+        extra = np.arange(len(terminal), pad_to)
+        gidx = pad_axis0(gidx, pad_to, (extra * d1)[:, None, None, None] * np.ones((1,) + gidx.shape[1:], gidx.dtype))
+        prob, reward = pad_axis0(prob, pad_to, 0.0), pad_axis0(reward, pad_to, 0.0)
+        fixed = pad_axis0(fixed, pad_to, True)
+        fixed_upper, fixed_lower, upper0 = (pad_axis0(t, pad_to, 0.0) for t in (fixed_upper, fixed_lower, upper0))
     cast = lambda a: jnp.asarray(a, dtype)
     return _LatticeArrays(
         jnp.asarray(gidx, jnp.int32), cast(prob), cast(reward), jnp.asarray(lat.shift), jnp.asarray(fixed),
-        cast(fixed_upper), cast(fixed_lower), cast(np.where(terminal[:, None], 0.0, bound)), cast(m.discount),
+        cast(fixed_upper), cast(fixed_lower), cast(upper0), cast(m.discount),
     )
 
 
@@ -240,43 +255,53 @@ class _GridArrays(NamedTuple):
     discount: jax.Array
 
 
-def _grid_backup(arr: _GridArrays, v):
+def _grid_backup(arr: _GridArrays, v, chunks: int = 1):
     """``[X, G] -> [X, A, G]``: one-step lookahead at every grid point, interpolated successors."""
-    idx = arr.index[arr.classes]  # [X, A, K, O, G, Y]
-    w = arr.weight[arr.classes]
-    vx = v[arr.succ]  # [X, A, K, G]
-    vals = jnp.take_along_axis(vx[:, :, :, None, None, :], idx.reshape(idx.shape[:4] + (1, -1)), axis=-1)
-    vals = vals.reshape(idx.shape)  # [X, A, K, O, G, Y]
-    nxt = (w * vals).sum(-1)  # [X, A, K, O, G]
-    return arr.reward + arr.discount * jnp.einsum("xakog,xakog->xag", arr.prob, nxt)
+
+    def block(succ, classes, prob, reward):
+        idx = arr.index[classes]  # [Xb, A, K, O, G, Y]
+        w = arr.weight[classes]
+        vx = v[succ]  # [Xb, A, K, G]
+        vals = jnp.take_along_axis(vx[:, :, :, None, None, :], idx.reshape(idx.shape[:4] + (1, -1)), axis=-1)
+        nxt = (w * vals.reshape(idx.shape)).sum(-1)  # [Xb, A, K, O, G]
+        return reward + arr.discount * (prob * nxt).sum(axis=(2, 3))
+
+    return chunked_map(block, (arr.succ, arr.classes, arr.prob, arr.reward), chunks)
 
 
-@partial(jax.jit, static_argnames=("max_sweeps", "progress_every"))
-def _grid_vi(arr: _GridArrays, x0, w0, i0, tol, max_sweeps: int, progress_every: int):
+@partial(jax.jit, static_argnames=("max_sweeps", "progress_every", "chunks"))
+def _grid_vi(arr: _GridArrays, x0, w0, i0, tol, max_sweeps: int, progress_every: int, chunks: int = 1):
     def value0(v):
         return (w0 * v[x0, i0]).sum()
 
     def sweep(carry):
         v, _, i = carry
-        new = jnp.where(arr.terminal[:, None], 0.0, jnp.minimum(_grid_backup(arr, v).max(axis=1), v))
+        new = jnp.where(arr.terminal[:, None], 0.0, jnp.minimum(_grid_backup(arr, v, chunks).max(axis=1), v))
         res = jnp.abs(new - v).max()
         _progress("grid", progress_every, i + 1, res, value0(new), jnp.nan)
         return new, res, i + 1
 
     inf = jnp.asarray(jnp.inf, arr.prob.dtype)
     v, res, sweeps = jax.lax.while_loop(lambda c: (c[2] < max_sweeps) & (c[1] > tol), sweep, (arr.upper0, inf, 0))
-    q = jnp.moveaxis(_grid_backup(arr, v), 1, 2)
+    q = jnp.moveaxis(_grid_backup(arr, v, chunks), 1, 2)
     return v, q, res, sweeps
 
 
-def _grid_arrays(m: MOMDP, grid: BeliefGrid, v_mdp, dtype) -> _GridArrays:
+def _grid_arrays(m: MOMDP, grid: BeliefGrid, v_mdp, dtype, pad_to: int = 0) -> _GridArrays:
     points = np.asarray(grid.points, np.float64)
     prob = np.einsum("gy,xakoy->xakog", points, np.asarray(grid.prob, np.float64))
     reward = np.einsum("gy,xay->xag", points, np.asarray(m.reward, np.float64))
     terminal = np.asarray(m.terminal)
     upper0 = np.where(terminal[:, None], 0.0, np.einsum("gy,xy->xg", points, np.asarray(v_mdp, np.float64)))
+    succ, classes = np.asarray(m.successor), np.asarray(grid.classes)
+    if pad_to > len(terminal):  # absorbing padding states of value 0 (for chunks and shards)
+        extra = np.arange(len(terminal), pad_to)
+        succ = pad_axis0(succ, pad_to, extra[:, None, None] * np.ones((1,) + succ.shape[1:], succ.dtype))
+        classes = pad_axis0(classes, pad_to, 0)
+        prob, reward, upper0 = (pad_axis0(t, pad_to, 0.0) for t in (prob, reward, upper0))
+        terminal = pad_axis0(terminal, pad_to, True)
     cast = lambda a: jnp.asarray(a, dtype)
-    return _GridArrays(jnp.asarray(m.successor), grid.classes, grid.index, cast(grid.weight), cast(prob), cast(reward),
+    return _GridArrays(jnp.asarray(succ), jnp.asarray(classes), grid.index, cast(grid.weight), cast(prob), cast(reward),
                        jnp.asarray(terminal), cast(upper0), cast(m.discount))
 
 
@@ -296,6 +321,9 @@ def solve(
     progress: bool = True,
     progress_every: int = 100,
     max_dims: int = 2,
+    memory_budget: int = 2**30,
+    chunks: Optional[int] = None,
+    devices=None,
 ) -> Solution:
     """Solve a MOMDP's belief MDP by jitted value iteration, with certified bounds.
 
@@ -304,13 +332,18 @@ def solve(
       resolution: M, the Freudenthal grid's resolution (``"grid"``).
       method: ``"lattice"``, ``"grid"`` or ``"auto"`` (the lattice when the hidden value
         is static and there are at most ``max_dims`` distinct informative likelihood vectors).
-      cap: largest count per lattice axis (default: chosen from the discount, see below).
+      cap: largest count per lattice axis (default `default_cap` of the discount).
       tol: stop when the Bellman residual (sup norm) is below this.
       gap_tol: (lattice) stop when ``(upper - lower) / |lower|`` at the initial belief is below this.
       max_sweeps: static cap on the sweeps.
       dtype: ``jnp.float32`` (default) or ``jnp.float64`` (runs with x64 enabled).
       progress: print the residual and bounds to stderr every ``progress_every`` sweeps.
       max_dims: largest lattice dimension ``"auto"`` accepts.
+      memory_budget: bytes one block of a sweep's intermediate may take; the sweep is cut
+        into blocks of observed states to fit (`coadapt.planning.scale`).
+      chunks: force this many blocks (overrides ``memory_budget``).
+      devices: shard the tables over these devices along the observed-state axis
+        (``"all"`` for every device; ``None``: one device).
 
     Returns:
       A `Solution`.
@@ -322,10 +355,11 @@ def solve(
       >>> sol.method, sol.gap < 1e-3, sol.upper_bound >= sol.lower_bound
       ('lattice', True, True)
     """
+    opts = dict(method=method, cap=cap, tol=tol, gap_tol=gap_tol, max_sweeps=max_sweeps, dtype=dtype, progress=progress,
+                progress_every=progress_every, max_dims=max_dims, memory_budget=memory_budget, chunks=chunks, devices=devices)
     if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
         with jax.enable_x64(True):
-            return solve(momdp, resolution, method=method, cap=cap, tol=tol, gap_tol=gap_tol, max_sweeps=max_sweeps,
-                         dtype=dtype, progress=progress, progress_every=progress_every, max_dims=max_dims)
+            return solve(momdp, resolution, **opts)
     start = time.perf_counter()
     every = progress_every if progress else 0
     cast = lambda a: jnp.asarray(a, dtype)
@@ -333,31 +367,41 @@ def solve(
                        discount=cast(momdp.discount), initial_belief=cast(momdp.initial_belief),
                        hidden_transition=None if momdp.hidden_transition is None else cast(momdp.hidden_transition))
     mdp = mdp_values(m, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
-    v_mdp = mdp.v
-    x0 = int(m.initial_state)
+    x0, num_x = int(m.initial_state), m.num_states
+    mesh = None if devices is None else state_mesh(None if devices == "all" else devices)
+    ndev = 1 if mesh is None else mesh.devices.size
+    item = np.dtype(dtype).itemsize
+    per_x = m.num_actions * m.num_branches * m.num_observations
     lat = None
     if method in ("auto", "lattice"):
-        if cap is None:
-            cap = default_cap(float(m.discount))
-        lat = find_lattice(m, cap, max_dims=max_dims if method == "auto" else 8)
+        lat = find_lattice(m, default_cap(float(m.discount)) if cap is None else cap, max_dims=max_dims if method == "auto" else 8)
         if lat is None and method == "lattice":
             raise ValueError("solve(method='lattice'): the MOMDP has no count lattice (moving hidden value or too many likelihood classes)")
+    elif method != "grid":
+        raise ValueError(f"solve: unknown method {method!r} (expected auto, lattice or grid)")
     if lat is not None:
+        n_chunks = chunks or num_chunks(3 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget)
         sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies
         sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
-        arr = _lattice_arrays(m, lat, mdp.v, sigma_values, dtype)
-        up, low, q, res, sweeps = _lattice_vi(arr, x0, cast(tol), cast(gap_tol), max_sweeps=max_sweeps, progress_every=every)
+        arr = _lattice_arrays(m, lat, mdp.v, sigma_values, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
+        if mesh is not None:
+            arr = shard_states(arr, mesh, {f: 0 for f in ("gidx", "prob", "reward", "fixed", "fixed_upper", "fixed_lower", "upper0")})
+        up, low, q, res, sweeps = _lattice_vi(arr, x0, cast(tol), cast(gap_tol), max_sweeps=max_sweeps, progress_every=every,
+                                              chunks=n_chunks)
         ub, lb = float(up[x0, 0]), float(low[x0, 0])
-        return Solution("lattice", up, low, q, lb, ub, lb, float(res), int(sweeps), time.perf_counter() - start, lat,
-                        sigma.astype(jnp.int32), sigma_values)
-    if method not in ("auto", "grid"):
-        raise ValueError(f"solve: unknown method {method!r} (expected auto, lattice or grid)")
+        return Solution("lattice", up[:num_x], low[:num_x], q[:num_x], lb, ub, lb, float(res), int(sweeps),
+                        time.perf_counter() - start, lat, sigma.astype(jnp.int32), sigma_values)
     bgrid = belief_grid(m, resolution, dtype)
-    arr = _grid_arrays(m, bgrid, v_mdp, dtype)
+    g = bgrid.points.shape[0]
+    n_chunks = chunks or num_chunks(4 * num_x * per_x * g * m.num_hidden * 4 // ndev, memory_budget)
+    arr = _grid_arrays(m, bgrid, mdp.v, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
+    if mesh is not None:
+        arr = shard_states(arr, mesh, {f: 0 for f in ("succ", "classes", "prob", "reward", "terminal", "upper0")})
     i0, w0 = grid_mod.interpolate(cast(m.initial_belief), resolution)
-    v, q, res, sweeps = _grid_vi(arr, x0, w0, i0, cast(tol), max_sweeps=max_sweeps, progress_every=every)
+    v, q, res, sweeps = _grid_vi(arr, x0, w0, i0, cast(tol), max_sweeps=max_sweeps, progress_every=every, chunks=n_chunks)
     value = float((w0 * v[x0, i0]).sum())
-    return Solution("grid", v, None, q, value, value, float("nan"), float(res), int(sweeps), time.perf_counter() - start, bgrid)
+    return Solution("grid", v[:num_x], None, q[:num_x], value, value, float("nan"), float(res), int(sweeps),
+                    time.perf_counter() - start, bgrid)
 
 
 def default_cap(discount: float) -> int:
