@@ -26,6 +26,7 @@ from coadapt.planning.policy import (
     lattice_policy,
     make_step,
     qmdp_policy,
+    replay_beliefs,
     solution_policy,
 )
 from coadapt.planning.prior import prior_from_posterior
@@ -61,6 +62,7 @@ __all__ = [
     "fixed_policy",
     "solution_policy",
     "make_step",
+    "replay_beliefs",
     "PolicyValue",
     "evaluate_policy",
     "evaluate_exact",

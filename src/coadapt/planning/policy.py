@@ -251,3 +251,35 @@ def make_step(policy: Policy, momdp: MOMDP):
 
     step.jitted = _step
     return step
+
+
+def replay_beliefs(policy: Policy, momdp: MOMDP, actions, branches, observations=None):
+    """``[T + 1, Y]`` the policy's belief along a logged episode (before each step, then after the last).
+
+    Args:
+      policy: a `Policy`.
+      momdp: its MOMDP (the episode starts at ``initial_state``).
+      actions: int ``[T]`` the robot's actions; branches: int ``[T]`` (for BAM the human's actions).
+      observations: int ``[T]`` (default zeros).
+
+    Example:
+      >>> from coadapt.planning.builders import tiger_momdp
+      >>> m = tiger_momdp()
+      >>> b = replay_beliefs(qmdp_policy(m), m, [0, 0], [0, 0], [1, 1])
+      >>> [round(float(v), 3) for v in b[-1]]
+      [0.03, 0.97]
+    """
+    actions = jnp.asarray(actions, jnp.int32)
+    branches = jnp.asarray(branches, jnp.int32)
+    observations = jnp.zeros_like(actions) if observations is None else jnp.asarray(observations, jnp.int32)
+    succ = jnp.asarray(momdp.successor)
+
+    def step(carry, inputs):
+        state, x = carry
+        a, k, o = inputs
+        new = policy.update(state, x, a, k, o)
+        return (new, succ[x, a, k]), jnp.exp(new.log_belief)
+
+    state0 = policy.start(policy.init())
+    _, beliefs = jax.lax.scan(step, (state0, jnp.asarray(momdp.initial_state, jnp.int32)), (actions, branches, observations))
+    return jnp.concatenate([jnp.exp(state0.log_belief)[None], beliefs])
