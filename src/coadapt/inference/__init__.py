@@ -3,11 +3,16 @@
 from coadapt.inference.bam_fit import fit_bam, fit_features
 from coadapt.inference.conditional import beta_conditional_draws, grid_conditional_draws
 from coadapt.inference.diagnostics import ess_bulk, rhat
+from coadapt.inference.compare import compare_k, null_fit
 from coadapt.inference.fit import fit
+from coadapt.inference.generic import fit_numpyro
+from coadapt.inference.predictive import posterior_predictive
+from coadapt.inference.sbc import SBCResult, sbc, uniformity
 from coadapt.inference.runners import Draws, chain_method, run_nuts, run_svi
 from coadapt.inference.summary import diagnostics, summary
 
 __all__ = [
-    "Draws", "beta_conditional_draws", "chain_method", "diagnostics", "ess_bulk", "fit", "fit_bam",
-    "fit_features", "grid_conditional_draws", "rhat", "run_nuts", "run_svi", "summary",
+    "Draws", "SBCResult", "beta_conditional_draws", "chain_method", "compare_k", "diagnostics", "ess_bulk", "fit",
+    "fit_bam", "fit_features", "fit_numpyro", "grid_conditional_draws", "null_fit", "posterior_predictive", "rhat",
+    "run_nuts", "run_svi", "sbc", "summary", "uniformity",
 ]
