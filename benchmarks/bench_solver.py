@@ -11,7 +11,9 @@ long-horizon variant (43 angles, start 19, gamma = 0.95 ** (1/3)):
   tables, write both value tables) against the copy bandwidth of a large NumPy copy;
 * the latency of the jitted robot step (belief update, next state, next action).
 
-Run: ``python benchmarks/bench_solver.py`` (CPU; ``JAX_PLATFORMS`` as you like).
+Run: ``python benchmarks/bench_solver.py`` (CPU; ``JAX_PLATFORMS`` as you like). With
+``--scale`` it also runs two sweeps of the grid solver on a synthetic MOMDP with 100,000
+observed states and 1,001 grid points, in memory-bounded blocks, and prints the peak memory.
 """
 
 from __future__ import annotations
@@ -94,6 +96,56 @@ def step_latency(m, sol, calls: int = 2000) -> float:
     return (time.perf_counter() - t0) / calls
 
 
+def synthetic_momdp(num_states: int, seed: int = 0):
+    """A BAM-like static MOMDP with ``num_states`` observed states (for the scale run).
+
+    Two actions, two branches, five hidden values; each state's branch probabilities are
+    one of three BAM-like patterns (uninformative, "followed the robot", "kept own mode"),
+    successors random, a reward of 1 on entering one of 1% absorbing states.
+    """
+    from coadapt.planning import MOMDP
+
+    rng = np.random.default_rng(seed)
+    alpha = np.linspace(0, 1, 5)
+    lik_r = 0.95 * alpha + 0.025
+    patterns = np.stack([np.full((2, 5), 0.5), np.stack([lik_r, 1 - lik_r]), np.stack([1 - lik_r, lik_r])])  # [3, K, Y]
+    kind = rng.integers(0, 3, num_states)
+    bp = np.broadcast_to(patterns[kind][:, None], (num_states, 2, 2, 5)).copy()
+    succ = rng.integers(0, num_states, (num_states, 2, 2)).astype(np.int32)
+    succ[:, :, 1] = np.where(succ[:, :, 1] == succ[:, :, 0], (succ[:, :, 0] + 1) % num_states, succ[:, :, 1])
+    terminal = np.zeros(num_states, bool)
+    terminal[rng.choice(num_states, num_states // 100, replace=False)] = True
+    terminal[0] = False
+    bp[terminal] = 0.0
+    bp[terminal, :, 0] = 1.0
+    succ[terminal] = np.arange(num_states)[terminal, None, None]
+    reward = np.einsum("xaky,xak->xay", bp, terminal[succ].astype(float))
+    reward[terminal] = 0.0
+    return MOMDP(
+        successor=jnp.asarray(succ), branch_prob=jnp.asarray(bp, jnp.float32),
+        observation=jnp.ones((num_states, 2, 5, 1), jnp.float32), reward=jnp.asarray(reward, jnp.float32),
+        terminal=jnp.asarray(terminal), discount=jnp.asarray(0.95, jnp.float32), initial_state=jnp.asarray(0, jnp.int32),
+        initial_belief=jnp.full((5,), 0.2, jnp.float32),
+    )
+
+
+def scale_run(num_states: int = 100_000, resolution: int = 10, sweeps: int = 2, memory_budget: int = 2**30):
+    """A few sweeps of the grid solver on a large synthetic MOMDP, with peak memory."""
+    import resource
+
+    m = synthetic_momdp(num_states)
+    t0 = time.perf_counter()
+    sol = solve(m, resolution, method="grid", progress=True, progress_every=1, tol=0.0, max_sweeps=sweeps,
+                memory_budget=memory_budget)
+    total = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    g = sol.upper.shape[1]
+    print(f"\n== scale: X = {num_states} observed states, G = {g} grid points (Y = 5, M = {resolution}), "
+          f"{sweeps} sweeps, memory budget {memory_budget / 2**30:.1f} GiB per block")
+    print(f"solve incl. precompute and compilation {total:8.1f} s, upper bound at start {sol.upper_bound:.4f}")
+    print(f"peak resident memory of this process   {peak / 2**30:8.2f} GiB")
+
+
 def main():
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {jax.device_count()} device(s)")
     bw = copy_bandwidth()
@@ -123,4 +175,8 @@ def main():
 
 
 if __name__ == "__main__":
+    import sys
+
     main()
+    if "--scale" in sys.argv:
+        scale_run()

@@ -288,11 +288,13 @@ def _grid_vi(arr: _GridArrays, x0, w0, i0, tol, max_sweeps: int, progress_every:
 
 
 def _grid_arrays(m: MOMDP, grid: BeliefGrid, v_mdp, dtype, pad_to: int = 0) -> _GridArrays:
-    points = np.asarray(grid.points, np.float64)
-    prob = np.einsum("gy,xakoy->xakog", points, np.asarray(grid.prob, np.float64))
-    reward = np.einsum("gy,xay->xag", points, np.asarray(m.reward, np.float64))
+    work = np.dtype(dtype)  # precompute in the solve's dtype: these tables are the big ones
+    points = np.asarray(grid.points, work)
+    prob = np.einsum("gy,xakoy->xakog", points, np.asarray(grid.prob, work))
+    reward = np.einsum("gy,xay->xag", points, np.asarray(m.reward, work))
     terminal = np.asarray(m.terminal)
-    upper0 = np.where(terminal[:, None], 0.0, np.einsum("gy,xy->xg", points, np.asarray(v_mdp, np.float64)))
+    upper0 = np.einsum("gy,xy->xg", points, np.asarray(v_mdp, work))
+    upper0[terminal] = 0.0
     succ, classes = np.asarray(m.successor), np.asarray(grid.classes)
     if pad_to > len(terminal):  # absorbing padding states of value 0 (for chunks and shards)
         extra = np.arange(len(terminal), pad_to)
@@ -319,7 +321,7 @@ def solve(
     max_sweeps: int = 5000,
     dtype=jnp.float32,
     progress: bool = True,
-    progress_every: int = 100,
+    progress_every: int = 10,
     max_dims: int = 2,
     memory_budget: int = 2**30,
     chunks: Optional[int] = None,
