@@ -27,7 +27,8 @@ import numpy as np
 from coadapt.planning import bam_momdp, evaluate_exact, make_step, solution_policy, solve
 from coadapt.planning.lattice import find_lattice
 from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
-from coadapt.planning.solve import _lattice_arrays, _lattice_vi
+from coadapt.planning.grid import interpolate
+from coadapt.planning.solve import _grid_arrays, _grid_vi, _lattice_arrays, _lattice_vi, belief_grid
 from coadapt.tasks import table_carrying
 
 
@@ -44,6 +45,33 @@ def numpy_sweep(v, prob, reward, gidx, shift, fixed, fixed_upper, fixed_lower, d
     up = np.where(fixed, fixed_upper, np.minimum(new[0], v[0]))
     low = np.where(fixed, fixed_lower, np.maximum(new[1], v[1]))
     return np.stack([up, low])
+
+
+def numpy_grid_sweep(v, succ, classes, index, weight, prob, reward, terminal, discount):
+    """The Freudenthal-grid sweep in plain NumPy (reference): the same algorithm as `_grid_vi`'s body."""
+    flat = succ[:, :, :, None, None, None] * v.shape[1] + index[classes]  # [X, A, K, O, G, Y]
+    nxt = (weight[classes] * v.reshape(-1)[flat]).sum(-1)  # [X, A, K, O, G]
+    q = reward + discount * (prob * nxt).sum(axis=(2, 3))  # [X, A, G]
+    return np.where(terminal[:, None], 0.0, np.minimum(q.max(axis=1), v))
+
+
+def grid_sweep_figures(m, resolution, sweeps: int = 10):
+    """Per-sweep seconds of the jitted and the NumPy grid sweep, and the bytes a sweep moves."""
+    mm = arrays_only(m)
+    mdp = mdp_values(mm)
+    bg = belief_grid(mm, resolution)
+    arr = _grid_arrays(mm, bg, mdp.v, jnp.float32)
+    i0, w0 = interpolate(mm.initial_belief, resolution)
+    never = jnp.asarray(-1.0, jnp.float32)
+    run = lambda n: jax.block_until_ready(_grid_vi(arr, 0, w0, i0, never, max_sweeps=n, progress_every=0))
+    run(sweeps), run(2 * sweeps)
+    jax_per_sweep = (min(_timed(lambda: run(2 * sweeps)) for _ in range(3)) - min(_timed(lambda: run(sweeps)) for _ in range(3))) / sweeps
+    a = {k: np.asarray(v) for k, v in arr._asdict().items()}
+    args = (a["succ"], a["classes"], a["index"], a["weight"], a["prob"], a["reward"], a["terminal"], float(a["discount"]))
+    numpy_grid_sweep(a["upper0"], *args)
+    np_per_sweep = min(_timed(lambda: numpy_grid_sweep(a["upper0"], *args)) for _ in range(3))
+    moved = a["prob"].nbytes + a["reward"].nbytes + 2 * a["upper0"].nbytes + a["classes"].nbytes
+    return jax_per_sweep, np_per_sweep, moved, a["upper0"].shape[1]
 
 
 def copy_bandwidth(num_bytes: int = 512 * 2**20, repeats: int = 5) -> float:
@@ -147,7 +175,10 @@ def scale_run(num_states: int = 100_000, resolution: int = 10, sweeps: int = 2, 
 
 
 def main():
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {jax.device_count()} device(s)")
+    import os
+
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {jax.device_count()} device(s), "
+          f"{os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.1f} (other jobs on the machine skew every figure)")
     bw = copy_bandwidth()
     print(f"copy bandwidth (np.copyto of 512 MiB, read + write): {bw / 1e9:.1f} GB/s")
     cases = {
@@ -171,6 +202,9 @@ def main():
         print(f"sweep, NumPy reference      {1e3 * t_np:8.3f} ms   ratio {t_np / t_jax:6.1f}x")
         print(f"bytes per sweep             {moved / 1e6:8.2f} MB  -> at copy bandwidth {1e3 * moved / bw:.3f} ms "
               f"({moved / t_jax / 1e9:.1f} GB/s achieved, {100 * moved / t_jax / bw:.0f}% of copy)")
+        t_jax, t_np, moved, g = grid_sweep_figures(m, 4)
+        print(f"grid sweep (M = 4, G = {g}): JAX {1e3 * t_jax:.3f} ms, NumPy {1e3 * t_np:.3f} ms, ratio {t_np / t_jax:.1f}x; "
+              f"{moved / 1e6:.2f} MB of tables ({100 * moved / t_jax / bw:.0f}% of copy bandwidth)")
         print(f"robot step latency          {1e6 * step_latency(m, sol):8.1f} us")
 
 
