@@ -27,7 +27,7 @@ def diagnostics(idata) -> dict:
         r = rhat(x) if x.shape[0] > 1 else np.full(x.shape[2:], np.nan)
         e = ess_bulk(x)
         r, e = np.where(const.reshape(x.shape[2:]), 1.0, r), np.where(const.reshape(x.shape[2:]), x.shape[0] * x.shape[1], e)
-        out["rhat_max"][name] = float(np.nanmax(r)) if np.size(r) else float("nan")
+        out["rhat_max"][name] = float(np.max(r)) if np.size(r) and x.shape[0] > 1 else float("nan")
         out["ess_bulk_min"][name] = float(np.min(e))
     if "sample_stats" in idata.groups() and "diverging" in idata.sample_stats:
         out["divergences"] = int(idata.sample_stats["diverging"].values.sum())

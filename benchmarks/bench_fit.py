@@ -1,0 +1,125 @@
+"""Benchmark: fitting BAM to 100, 1,000 and 10,000 participants, and the belief update.
+
+Simulates participants x 3 sessions x 25 steps of table carrying against the Fixed robot
+(alpha ~ Beta(2, 3), eps = 0.05, k = 3) and times, end to end (features, sampling,
+Rao-Blackwellised alpha draws, log-likelihood, InferenceData; compilation included):
+
+* `fit` with NUTS, 4 chains x 1000 draws after 1000 warmup (the default collapsed model),
+  with R-hat max and bulk ESS min over every posterior variable (all participants'
+  alphas included) and the number of divergences;
+* `fit` with SVI (3000 steps, 4000 draws from the guide);
+* the straightforward model (explicit alpha_i, one likelihood term per step,
+  ``collapse=False``) at 1,000 participants, in the same run, as the reference;
+* the per-step latency of the jitted `bam.belief_update`.
+
+Run: ``python benchmarks/bench_fit.py [--sizes 100 1000 10000] [--devices 4] [--json out.json]``.
+``--devices`` sets XLA's host device count before JAX starts, so NUTS runs its chains in
+parallel (``chain_method="parallel"``); ``--devices 1`` runs them vectorised.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[100, 1000, 10000])
+    parser.add_argument("--devices", type=int, default=4)
+    parser.add_argument("--reference-size", type=int, default=1000, help="0 skips the uncollapsed reference")
+    parser.add_argument("--no-svi", action="store_true")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    if args.devices > 1:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}").strip()
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+    import warnings
+
+    warnings.filterwarnings("ignore", category=FutureWarning)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from coadapt.inference import chain_method, diagnostics, fit
+    from coadapt.models import bam
+    from coadapt.robots import fixed_robot
+    from coadapt.tasks import simulate, table_carrying
+
+    task = table_carrying(max_steps=25)
+    key = jax.random.PRNGKey(0)
+    n_max = max(args.sizes + [args.reference_size])
+    alpha = jax.random.beta(key, 2.0, 3.0, (n_max,))
+    logs_all, _ = simulate(task, fixed_robot(task), bam.human_policy(task, 3), bam.Params.create(alpha, 0.05), key, 3, 25)
+
+    def subset(n):
+        from coadapt.logs import sessions_from_arrays
+
+        keep = logs_all.participant < n
+        return sessions_from_arrays(logs_all.state[keep], logs_all.robot_action[keep], logs_all.human_action[keep],
+                                    logs_all.mask[keep], logs_all.participant[keep], task)
+
+    print(f"jax {jax.__version__}, {jax.local_device_count()} devices ({os.cpu_count()} CPUs), "
+          f"chains run {chain_method(4)}", file=sys.stderr)
+    rows = []
+
+    def record(label, n, method, seconds, post):
+        d = diagnostics(post)
+        rhat = max(v for v in d["rhat_max"].values()) if method != "svi" else float("nan")
+        ess = min(d["ess_bulk_min"].values())
+        truth = np.asarray(alpha[:n])
+        err = float(np.mean(np.abs(post.posterior["alpha"].mean(("chain", "draw")).values - truth)))
+        row = {"model": label, "participants": n, "method": method, "seconds": round(seconds, 2),
+               "rhat_max": round(rhat, 4), "ess_bulk_min": round(ess, 1), "divergences": d["divergences"],
+               "alpha_mae": round(err, 4)}
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr)
+
+    for n in args.sizes:
+        logs = subset(n)
+        t = time.perf_counter()
+        post = fit(logs, task, progress=False, seed=1)
+        record("collapsed", n, "nuts", time.perf_counter() - t, post)
+        if not args.no_svi:
+            t = time.perf_counter()
+            post = fit(logs, task, method="svi", progress=False, seed=1)
+            record("collapsed", n, "svi", time.perf_counter() - t, post)
+    if args.reference_size:
+        logs = subset(args.reference_size)
+        t = time.perf_counter()
+        post = fit(logs, task, collapse=False, progress=False, seed=1, log_likelihood="none")
+        record("per-step", args.reference_size, "nuts", time.perf_counter() - t, post)
+
+    # belief update latency, one jitted call per step (dispatch included)
+    grid = jnp.asarray([0.0, 0.25, 0.5, 0.75, 1.0])
+    belief = jnp.log(jnp.full(5, 0.2))
+    belief = bam.belief_update(belief, grid, 0.05, 1, 0, 0, num_actions=2).block_until_ready()
+    steps = 20000
+    t = time.perf_counter()
+    for i in range(steps):
+        belief = bam.belief_update(belief, grid, 0.05, 1, 0, i % 2, num_actions=2)
+    belief.block_until_ready()
+    latency_us = (time.perf_counter() - t) / steps * 1e6
+
+    print("\n| model | participants | method | seconds | R-hat max | bulk ESS min | divergences | mean abs error of alpha |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['model']} | {r['participants']} | {r['method']} | {r['seconds']:.1f} | {r['rhat_max']:.3f} | "
+              f"{r['ess_bulk_min']:.0f} | {r['divergences']} | {r['alpha_mae']:.3f} |")
+    ref = [r for r in rows if r["model"] == "per-step"]
+    same = [r for r in rows if r["model"] == "collapsed" and r["method"] == "nuts" and ref and r["participants"] == ref[0]["participants"]]
+    if ref and same:
+        print(f"\nper-step / collapsed at {ref[0]['participants']} participants: "
+              f"{ref[0]['seconds'] / same[0]['seconds']:.1f}x the time")
+    print(f"belief_update: {latency_us:.1f} us per step (jitted, one call per step)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"fits": rows, "belief_update_us": latency_us, "devices": jax.local_device_count()}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
