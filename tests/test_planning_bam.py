@@ -11,6 +11,7 @@ from coadapt.planning import (
     bam_momdp,
     bam_states,
     evaluate_exact,
+    evaluate_on_lattice,
     evaluate_policy,
     solution_policy,
     solve,
@@ -126,8 +127,9 @@ def test_lattice_and_grid_solvers_agree_within_bounds(model, solution):
     grid = solve(model, resolution=4, method="grid", progress=False, tol=1e-4)
     assert grid.upper_bound >= solution.lower_bound - 1e-4  # both bound the same optimum
     assert grid.upper_bound - solution.upper_bound < 0.1  # a coarse grid is a looser upper bound
-    pv = evaluate_policy(model, solution_policy(grid, model), KEY, 4000)
-    assert pv.ci95[0] <= solution.upper_bound + 1e-4
+    pv = evaluate_on_lattice(model, solution_policy(grid, model), cap=30)  # the grid policy, exactly
+    assert pv.ci95[0] <= solution.upper_bound + 1e-4 and pv.ci95[1] <= grid.upper_bound + 1e-4
+    assert pv.ci95[1] >= solution.lower_bound - 0.01  # and it is a good policy
 
 
 def test_simulator_agrees_with_the_momdp_value(task, model, solution):
@@ -165,6 +167,11 @@ def test_policy_beats_the_baselines(task, model, states, solution):
         pv = evaluate_policy(model, pol, KEY, 4000, tail=1e-3)
         assert pv.mean - 4 * pv.stderr <= solution.upper_bound, name
         assert pv.mean <= solution.lower_bound + 4 * pv.stderr, name
+        if name != "fixed":  # (the Fixed robot's interval is wide: stubborn humans push it past the cap)
+            exact = evaluate_on_lattice(model, pol, cap=30)
+            assert exact.ci95[1] - exact.ci95[0] < 0.01, name
+            assert exact.ci95[0] - 4 * pv.stderr <= pv.mean <= exact.ci95[1] + 4 * pv.stderr, name
+            assert exact.ci95[1] <= solution.upper_bound + 1e-4, name
     fixed = bam_baselines(task, model, states)["fixed"]
     assert evaluate_policy(model, fixed, KEY, 2000, tail=1e-3).mean < solution.lower_bound - 0.5
     # the MOMDP Fixed policy is the Fixed robot

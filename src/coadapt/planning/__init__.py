@@ -12,7 +12,7 @@ Typical use::
 
 from coadapt.planning.baselines import bam_baselines, fixed_actions, follow_actions
 from coadapt.planning.builders import BamStates, bam_momdp, bam_states, state_index, tiger_momdp
-from coadapt.planning.evaluate import PolicyValue, evaluate_exact, evaluate_policy, horizon_for
+from coadapt.planning.evaluate import PolicyValue, evaluate_exact, evaluate_on_lattice, evaluate_policy, horizon_for
 from coadapt.planning.grid import grid_points, interpolate, num_grid_points
 from coadapt.planning.lattice import Lattice, find_lattice
 from coadapt.planning.mdp import MDPValues, mdp_values, policy_values
@@ -66,6 +66,7 @@ __all__ = [
     "PolicyValue",
     "evaluate_policy",
     "evaluate_exact",
+    "evaluate_on_lattice",
     "horizon_for",
     "prior_from_posterior",
     "bam_baselines",

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coadapt.planning.mdp import arrays_only, value_bounds
+from coadapt.planning.mdp import arrays_only, mdp_values, value_bounds, worst_values
 from coadapt.planning.momdp import MOMDP
 from coadapt.planning.policy import Policy
 
@@ -157,3 +157,60 @@ def evaluate_exact(momdp: MOMDP, solution, tol: float = 1e-7, max_sweeps: int = 
     g = float(m.discount)
     err = g * float(res) / (1 - g)
     return PolicyValue(val, (val - err, val + err), 0.0, 0)
+
+
+def evaluate_on_lattice(momdp: MOMDP, policy: Policy, cap: int = 40, tol: float = 1e-7, max_sweeps: int = 100_000) -> PolicyValue:
+    """The value of any belief-based policy, computed exactly on the count lattice.
+
+    For a static-hidden MOMDP with a count lattice (`coadapt.planning.lattice`), every
+    belief the policy can meet is a lattice node, so the policy is a table of actions on
+    ``(x, n)`` and its value solves a linear system (iterated here). Past ``cap`` the
+    policy's value is only known to lie in ``[min(0, R_min), max(0, R_max)] / (1 - gamma)``;
+    evaluating with both ends gives the interval (plus the residual bound), tight when the
+    cap is rarely reached. Works for the grid policy, QMDP and the belief-independent
+    baselines (any `Policy` whose action depends on the belief only).
+
+    Example:
+      >>> from coadapt.tasks import table_carrying
+      >>> from coadapt.planning.builders import bam_momdp
+      >>> from coadapt.planning.policy import qmdp_policy
+      >>> m = bam_momdp(table_carrying())
+      >>> v = evaluate_on_lattice(m, qmdp_policy(m))
+      >>> v.ci95[1] - v.ci95[0] < 1e-3
+      True
+    """
+    from coadapt.planning.lattice import find_lattice
+    from coadapt.planning.policy import PolicyState
+    from coadapt.planning.solve import _lattice_arrays
+
+    m = arrays_only(momdp)
+    lat = find_lattice(m, cap, max_dims=3)
+    if lat is None:
+        raise ValueError("evaluate_on_lattice: the MOMDP has no count lattice (use evaluate_policy)")
+    dtype = m.reward.dtype
+    num_x, num_y = m.num_states, m.num_hidden
+    arr = _lattice_arrays(m, lat, jnp.zeros((num_x, num_y)), jnp.zeros((1, num_x, num_y)), dtype)
+
+    @jax.jit
+    def table(beliefs, counts):
+        def at(b, n, x):
+            state = PolicyState(jnp.log(b), n, jnp.asarray(-1, jnp.int32))
+            return policy.act(state, x)
+
+        over_nodes = jax.vmap(at, in_axes=(0, 0, None))
+        return jax.vmap(lambda x: over_nodes(beliefs, counts, x))(jnp.arange(num_x))
+
+    actions = table(lat.beliefs.astype(dtype), lat.counts).astype(jnp.int32)  # [X, N]
+    beliefs = lat.beliefs.astype(dtype)
+    lo = jnp.einsum("ny,xy->xn", beliefs, worst_values(m))  # no policy does worse than the worst known-y one
+    hi = jnp.einsum("ny,xy->xn", beliefs, mdp_values(m).v)  # nor better than knowing y
+    out = []
+    for bound in (lo, hi):
+        fixed_val = jnp.where(m.terminal[:, None], 0.0, bound)
+        v, res = _lattice_policy_eval(arr.prob, arr.reward, arr.gidx, arr.shift, arr.fixed, fixed_val, actions,
+                                      arr.discount, jnp.asarray(tol, dtype), max_sweeps=max_sweeps)
+        out.append((float(v[int(m.initial_state), 0]), float(res)))
+    g = float(m.discount)
+    err = g * max(r for _, r in out) / (1 - g)
+    (v_lo, _), (v_hi, _) = out
+    return PolicyValue((v_lo + v_hi) / 2, (v_lo - err, v_hi + err), 0.0, 0)

@@ -81,6 +81,25 @@ def mdp_values(m: MOMDP, tol: float = 1e-6, max_sweeps: int = 10_000) -> MDPValu
 
 
 @partial(jax.jit, static_argnames=("max_sweeps",))
+def worst_values(m: MOMDP, tol: float = 1e-6, max_sweeps: int = 10_000):
+    """``[X, Y]`` the known-y MDP's *least* values (min over actions), iterated from below.
+
+    Every policy's value from ``(x, b)`` is at least ``b . worst_values(x)``; each iterate
+    is a lower bound of it.
+    """
+    lo, _ = value_bounds(m)
+    v0 = jnp.where(m.terminal[:, None], 0.0, lo) * jnp.ones((1, m.num_hidden), m.reward.dtype)
+
+    def body(carry):
+        v, _, i = carry
+        v_new = jnp.where(m.terminal[:, None], 0.0, jnp.maximum(_backup(m, v).min(axis=1), v))
+        return v_new, jnp.abs(v_new - v).max(), i + 1
+
+    v, _, _ = jax.lax.while_loop(lambda c: (c[1] > tol) & (c[2] < max_sweeps), body, (v0, jnp.asarray(jnp.inf, v0.dtype), 0))
+    return v
+
+
+@partial(jax.jit, static_argnames=("max_sweeps",))
 def policy_values(m: MOMDP, policies, tol: float = 1e-6, max_sweeps: int = 10_000):
     """Values of belief-independent policies on the known-y MDP, iterated from below.
 
