@@ -192,3 +192,21 @@ def test_prior_changes_the_plan(task):
     m = bam_momdp(task, k=3, prior=[0.96, 0.01, 0.01, 0.01, 0.01])
     sol = solve(m, progress=False)
     assert int(solution_policy(sol, m).act(solution_policy(sol, m).init(), 0)) == 1
+
+
+@pytest.mark.parametrize("kw", [dict(eps=0.0), dict(eps=0.0, alpha_grid=(0.0, 1.0)), dict(prior=[0.5, 0.0, 0.0, 0.0, 0.5])])
+def test_zero_likelihoods_and_zero_prior_mass_stay_finite(task, kw):
+    m = bam_momdp(task, k=3, **kw)
+    sol = solve(m, progress=False)
+    assert np.all(np.isfinite(np.asarray(sol.q))) and np.all(np.isfinite(np.asarray(sol.upper)))
+    exact = evaluate_exact(m, sol)
+    assert sol.lower_bound - 1e-4 <= exact.mean <= sol.upper_bound + 1e-4
+    assert sol.gap < 1e-3
+
+
+def test_history_two_acts_like_history_one(task):
+    """With two modes, the most frequent of two steps (ties to the most recent) is the most recent."""
+    v1 = solve(bam_momdp(task, k=1), progress=False)
+    v2 = solve(bam_momdp(task, k=2), progress=False)
+    assert v1.lower_bound == pytest.approx(v2.lower_bound, abs=1e-5)
+    assert v1.upper_bound == pytest.approx(v2.upper_bound, abs=1e-5)

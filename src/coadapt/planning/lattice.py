@@ -112,7 +112,11 @@ def find_lattice(m: MOMDP, cap: int, max_dims: int = 3, decimals: int = 5) -> Op
     counts = np.array(list(itertools.product(range(side), repeat=num_dims)), np.int32).reshape(-1, num_dims)
     prior = np.asarray(m.initial_belief, np.float64)
     with np.errstate(divide="ignore"):
-        logb = np.log(prior)[None, :] + counts @ np.log(np.maximum(units, 0.0)) if num_dims else np.log(prior)[None, :]
+        logb = np.repeat(np.log(prior)[None, :], len(counts), axis=0)
+        for d in range(num_dims):  # n * log u with 0 * log 0 = 0 (a zero likelihood that never happened)
+            logu = np.log(np.maximum(units[d], 0.0))
+            logb = logb + np.where(counts[:, d : d + 1] > 0, counts[:, d : d + 1] * np.where(np.isfinite(logu), logu, 0.0), 0.0)
+            logb = np.where((counts[:, d : d + 1] > 0) & ~np.isfinite(logu)[None, :], -np.inf, logb)
     top = logb.max(axis=1, keepdims=True)
     dead = ~np.isfinite(top[:, 0])  # unreachable nodes (a zero likelihood everywhere): any belief
     beliefs = np.exp(logb - np.where(np.isfinite(top), top, 0.0))
