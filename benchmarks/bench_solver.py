@@ -114,13 +114,12 @@ def step_latency(m, sol, calls: int = 2000) -> float:
     """Seconds per call of the jitted control-loop step (update belief, move, act)."""
     pol = solution_policy(sol, m)
     step = make_step(pol, m)
-    state = pol.init()
-    out = step(state, 0, 0, 1)
-    jax.block_until_ready(out)
+    jax.block_until_ready(step(pol.init(), 0, 0, 1))
+    state, x, a = pol.init(), 0, 0
     t0 = time.perf_counter()
-    for i in range(calls):
-        out = step(state, 0, 0, i % 2)
-        jax.block_until_ready(out)
+    for i in range(calls):  # a closed loop: the human's action in, the next robot action out
+        state, x, a = step(state, x, a, i % 2)
+        a.block_until_ready()
     return (time.perf_counter() - t0) / calls
 
 
