@@ -245,8 +245,8 @@ def make_step(policy: Policy, momdp: MOMDP):
         x_next = succ[x, a, k]
         return state, x_next, policy.act(state, x_next)
 
-    def i32(v):  # strong int32 whatever comes in: one compiled version, no device_put for Python ints
-        return v if isinstance(v, jax.Array) and v.dtype == jnp.int32 else np.int32(v)
+    def i32(v):  # a host int32 whatever comes in: one compiled version, no device_put per argument
+        return np.int32(v)
 
     def step(state, x, a, k, o=0):
         return _step(state, i32(x), i32(a), i32(k), i32(o))
