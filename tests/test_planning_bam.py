@@ -210,3 +210,13 @@ def test_history_two_acts_like_history_one(task):
     v2 = solve(bam_momdp(task, k=2), progress=False)
     assert v1.lower_bound == pytest.approx(v2.lower_bound, abs=1e-5)
     assert v1.upper_bound == pytest.approx(v2.upper_bound, abs=1e-5)
+
+
+def test_robot_carries_its_belief_across_sessions(task, model, solution):
+    people = bam.Params.create(alpha=[0.0], eps=0.0, preferred_mode=task.preferred_mode)
+    first = lambda out, j: np.asarray(out.robot_action[0, j])[np.asarray(out.mask[0, j])]
+    _, out = simulate(task, mutual_robot(task, solution, model), bam.human_policy(task, k=3), people, KEY, num_sessions=2)
+    assert first(out, 0)[0] == 0 and np.all(first(out, 1) == 1)  # learned: complies from the start of round 2
+    _, out = simulate(task, mutual_robot(task, solution, model, carry_belief=False), bam.human_policy(task, k=3), people, KEY,
+                      num_sessions=2)
+    assert first(out, 1)[0] == 0  # forgot: insists again
