@@ -220,3 +220,11 @@ def test_robot_carries_its_belief_across_sessions(task, model, solution):
     _, out = simulate(task, mutual_robot(task, solution, model, carry_belief=False), bam.human_policy(task, k=3), people, KEY,
                       num_sessions=2)
     assert first(out, 1)[0] == 0  # forgot: insists again
+
+
+def test_default_cap_grows_until_the_gap_is_met(model):
+    from coadapt.planning import default_cap
+
+    sol = solve(model, progress=False, gap_tol=5e-5)
+    assert sol.nodes.cap > default_cap(float(model.discount))
+    assert sol.gap <= 5e-5 or sol.nodes.cap == 64

@@ -335,7 +335,8 @@ def solve(
       resolution: M, the Freudenthal grid's resolution (``"grid"``).
       method: ``"lattice"``, ``"grid"`` or ``"auto"`` (the lattice when the hidden value
         is static and there are at most ``max_dims`` distinct informative likelihood vectors).
-      cap: largest count per lattice axis (default `default_cap` of the discount).
+      cap: largest count per lattice axis (default: `default_cap` of the discount, grown by
+        half while the cap rather than the sweeps keeps the gap above ``gap_tol``, up to 64).
       tol: stop when the Bellman residual (sup norm) is below this.
       gap_tol: (lattice) stop when ``(upper - lower) / |lower|`` at the initial belief is below this.
       max_sweeps: static cap on the sweeps.
@@ -383,15 +384,24 @@ def solve(
     elif method != "grid":
         raise ValueError(f"solve: unknown method {method!r} (expected auto, lattice or grid)")
     if lat is not None:
-        n_chunks = chunks or num_chunks(3 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget)
         sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies
         sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
-        arr = _lattice_arrays(m, lat, mdp.v, sigma_values, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
-        if mesh is not None:
-            arr = shard_states(arr, mesh, {f: 0 for f in ("gidx", "prob", "reward", "fixed", "fixed_upper", "fixed_lower", "upper0")})
-        up, low, q, res, sweeps = _lattice_vi(arr, x0, cast(tol), cast(gap_tol), max_sweeps=max_sweeps, progress_every=every,
-                                              chunks=n_chunks)
-        ub, lb = float(up[x0, 0]), float(low[x0, 0])
+        while True:
+            n_chunks = chunks or num_chunks(3 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget)
+            arr = _lattice_arrays(m, lat, mdp.v, sigma_values, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
+            if mesh is not None:
+                arr = shard_states(arr, mesh, {f: 0 for f in ("gidx", "prob", "reward", "fixed", "fixed_upper", "fixed_lower", "upper0")})
+            up, low, q, res, sweeps = _lattice_vi(arr, x0, cast(tol), cast(gap_tol), max_sweeps=max_sweeps, progress_every=every,
+                                                  chunks=n_chunks)
+            ub, lb = float(up[x0, 0]), float(low[x0, 0])
+            # the default cap grows while the cap, not the sweeps, holds the gap above gap_tol
+            cap_bound = (ub - lb) > gap_tol * abs(lb) and int(sweeps) < max_sweeps
+            if cap is not None or not cap_bound or lat.cap >= _MAX_CAP:
+                break
+            if progress:
+                print(f"[coadapt solve/lattice] gap {(ub - lb) / max(abs(lb), 1e-12):.2e} held by cap {lat.cap}: "
+                      f"refining to {min(_MAX_CAP, int(np.ceil(lat.cap * 1.5)))}", file=sys.stderr, flush=True)
+            lat = find_lattice(m, min(_MAX_CAP, int(np.ceil(lat.cap * 1.5))), max_dims=lat.num_dims)
         return Solution("lattice", up[:num_x], low[:num_x], q[:num_x], lb, ub, lb, float(res), int(sweeps),
                         time.perf_counter() - start, lat, sigma.astype(jnp.int32), sigma_values)
     bgrid = belief_grid(m, resolution, dtype)
@@ -405,6 +415,9 @@ def solve(
     value = float((w0 * v[x0, i0]).sum())
     return Solution("grid", v[:num_x], None, q[:num_x], value, value, float("nan"), float(res), int(sweeps),
                     time.perf_counter() - start, bgrid)
+
+
+_MAX_CAP = 64
 
 
 def default_cap(discount: float) -> int:
