@@ -100,6 +100,15 @@ def test_conditional_draws_match_the_exact_posterior(key):
     assert np.corrcoef(draws[:, 0], draws[:, 3])[0, 1] < 0.05  # same row, independent draws
 
 
+def test_conditional_draws_are_finite_for_extreme_rows(key):
+    rows = jnp.array([[0.0, 0.0], [300.0, 0.0], [0.0, 300.0], [1.0, 64.0], [25.0, 8.0]])
+    n = 50000
+    draws = conditional.beta_conditional_draws(key, jnp.full(n, 0.3), jnp.full(n, 1.5), jnp.full(n, 0.05), rows,
+                                               jnp.repeat(jnp.arange(5), 40), LAYOUT, bm.quadrature_nodes())
+    draws = np.asarray(draws)
+    assert np.isfinite(draws).all() and draws.min() >= 0.0 and draws.max() <= 1.0
+
+
 def test_impossible_action_with_eps_zero_names_session_and_step():
     # robot cw, human history ccw; taking an action neither mode gives is impossible only with H > 2,
     # so make one: with eps = 0 and the grid {0}, following the robot is impossible

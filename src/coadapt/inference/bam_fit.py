@@ -97,7 +97,8 @@ def fit_features(
     participant_ids = np.arange(num_p).astype(str) if participant_ids is None else np.asarray(participant_ids)
     session_ids = np.arange(feats.mask.shape[0]).astype(str) if session_ids is None else np.asarray(session_ids)
     if eps is not None:
-        bm.check_possible(feats, float(eps), session_ids)
+        values = tuple(map(float, alpha_grid)) if alpha_prior == "grid" else (0.0, 0.5, 1.0)
+        bm.check_possible(feats, float(eps), session_ids, alpha_values=values)
     layout = bm.class_layout(feats.num_actions)
     counts = bam.class_counts(feats)
     data = bm.count_data(counts, layout)
@@ -139,6 +140,8 @@ def fit_features(
         alpha_d, _ = conditional.grid_conditional_draws(key_alpha, eps_d, data.rows, data.row_of_participant, layout, grid, log_prior)
 
     posterior = {"alpha": np.asarray(alpha_d).reshape(shape + (num_p,))}
+    if not np.isfinite(posterior["alpha"]).all():
+        raise RuntimeError("internal error: non-finite alpha draws; please report with the seed and data")
     if eps is None:
         posterior["eps"] = np.asarray(eps_d).reshape(shape)
     if alpha_prior == "hierarchical":

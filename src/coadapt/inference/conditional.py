@@ -70,7 +70,10 @@ def _chunk_draws(key, a, b, eps, rows, row_of_participant, layout, nodes):
     g_flat = g.reshape(-1)
     gbase = (jnp.arange(num_d)[:, None] * num_u + row_of_participant[None, :]) * inner.shape[-1]
     f0, f1 = g_flat[gbase + j], g_flat[gbase + j + 1]
-    s = w * (f0 + f1) / (f0 + jnp.sqrt(jnp.maximum(f0**2 + w * (f1**2 - f0**2), 0.0)))
+    scale = jnp.maximum(jnp.maximum(f0, f1), 1e-30)
+    f0, f1 = f0 / scale, f1 / scale  # max(f0, f1) = 1: no underflow in the squares
+    den = f0 + jnp.sqrt(jnp.maximum(f0**2 + w * (f1**2 - f0**2), 0.0))
+    s = jnp.where(den > 0, w * (f0 + f1) / jnp.where(den > 0, den, 1.0), 0.0)
     t = nodes.t[1 + j] + jnp.clip(s, 0.0, 1.0) * h
     alpha = jax.nn.sigmoid(math.pi * jnp.sinh(t))
     alpha = jnp.where(cell == 0, 0.0, jnp.where(cell == num_cells - 1, 1.0, alpha))
