@@ -48,9 +48,11 @@ def numpy_sweep(v, prob, reward, gidx, shift, fixed, fixed_upper, fixed_lower, d
 
 
 def numpy_grid_sweep(v, succ, classes, index, weight, prob, reward, terminal, discount):
-    """The Freudenthal-grid sweep in plain NumPy (reference): the same algorithm as `_grid_vi`'s body."""
-    flat = succ[:, :, :, None, None, None] * v.shape[1] + index[classes]  # [X, A, K, O, G, Y]
-    nxt = (weight[classes] * v.reshape(-1)[flat]).sum(-1)  # [X, A, K, O, G]
+    """The Freudenthal-grid sweep in plain NumPy (reference): the same two-stage algorithm as `_grid_backup`."""
+    x, g = v.shape
+    interp = (weight[..., None] * v.T[index]).sum(axis=2)  # [C, G, X] every state at every class's successors
+    table = np.moveaxis(interp, 2, 1).reshape(-1, g)  # [C X, G]
+    nxt = table[classes * x + succ[..., None]]  # [X, A, K, O, G]
     q = reward + discount * (prob * nxt).sum(axis=(2, 3))  # [X, A, G]
     return np.where(terminal[:, None], 0.0, np.minimum(q.max(axis=1), v))
 
@@ -63,13 +65,13 @@ def grid_sweep_figures(m, resolution, sweeps: int = 10):
     arr = _grid_arrays(mm, bg, mdp.v, jnp.float32)
     i0, w0 = interpolate(mm.initial_belief, resolution)
     never = jnp.asarray(-1.0, jnp.float32)
-    run = lambda n: jax.block_until_ready(_grid_vi(arr, 0, w0, i0, never, max_sweeps=n, progress_every=0))
+    run = lambda n: jax.block_until_ready(_grid_vi(arr, 0, w0, i0, never, max_sweeps=n, progress_every=0, two_stage=True))
     run(sweeps), run(2 * sweeps)
-    jax_per_sweep = (min(_timed(lambda: run(2 * sweeps)) for _ in range(3)) - min(_timed(lambda: run(sweeps)) for _ in range(3))) / sweeps
+    jax_per_sweep = (min(_timed(lambda: run(2 * sweeps)) for _ in range(7)) - min(_timed(lambda: run(sweeps)) for _ in range(7))) / sweeps
     a = {k: np.asarray(v) for k, v in arr._asdict().items()}
     args = (a["succ"], a["classes"], a["index"], a["weight"], a["prob"], a["reward"], a["terminal"], float(a["discount"]))
     numpy_grid_sweep(a["upper0"], *args)
-    np_per_sweep = min(_timed(lambda: numpy_grid_sweep(a["upper0"], *args)) for _ in range(3))
+    np_per_sweep = min(_timed(lambda: numpy_grid_sweep(a["upper0"], *args)) for _ in range(7))
     moved = a["prob"].nbytes + a["reward"].nbytes + 2 * a["upper0"].nbytes + a["classes"].nbytes
     return jax_per_sweep, np_per_sweep, moved, a["upper0"].shape[1]
 
@@ -100,12 +102,12 @@ def sweep_figures(m, cap, sweeps: int = 40):
     never = jnp.asarray(-1.0, jnp.float32)
     run = lambda n: jax.block_until_ready(_lattice_vi(arr, x0, never, never, max_sweeps=n, progress_every=0))
     run(sweeps), run(2 * sweeps)  # compile both
-    jax_per_sweep = (min(_timed(lambda: run(2 * sweeps)) for _ in range(3)) - min(_timed(lambda: run(sweeps)) for _ in range(3))) / sweeps
+    jax_per_sweep = (min(_timed(lambda: run(2 * sweeps)) for _ in range(7)) - min(_timed(lambda: run(sweeps)) for _ in range(7))) / sweeps
     a = {k: np.asarray(v) for k, v in arr._asdict().items()}
     v = np.stack([np.where(a["fixed"], a["fixed_upper"], a["upper0"]), a["fixed_lower"]])
     args = (a["prob"], a["reward"], a["gidx"], a["shift"], a["fixed"], a["fixed_upper"], a["fixed_lower"], float(a["discount"]))
     numpy_sweep(v, *args)
-    np_per_sweep = min(_timed(lambda: numpy_sweep(v, *args)) for _ in range(3))
+    np_per_sweep = min(_timed(lambda: numpy_sweep(v, *args)) for _ in range(7))
     moved = a["prob"].nbytes + a["reward"].nbytes + 2 * 2 * v[0].nbytes  # read tables + read/write 2 value tables
     return jax_per_sweep, np_per_sweep, moved, a["prob"].shape
 

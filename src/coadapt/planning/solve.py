@@ -255,36 +255,50 @@ class _GridArrays(NamedTuple):
     discount: jax.Array
 
 
-def _grid_backup(arr: _GridArrays, v, chunks: int = 1):
-    """``[X, G] -> [X, A, G]``: one-step lookahead at every grid point, interpolated successors."""
+def _grid_backup(arr: _GridArrays, v, chunks: int = 1, two_stage: bool = False):
+    """``[X, G] -> [X, A, G]``: one-step lookahead at every grid point, interpolated successors.
 
-    g = v.shape[1]
-    flat_v = v.reshape(-1)
+    ``two_stage`` (when ``C G Y X`` fits in memory): first interpolate every state's values at
+    every class's successor beliefs, ``I[c, x', g] = sum_j w[c, g, j] V[x', idx[c, g, j]]`` (row
+    gathers of ``X`` contiguous values), then gather rows ``I[class, x'_k]`` of ``G`` values; on
+    CPU this is far faster than one scalar gather per (x, a, k, o, g, j).
+    """
+    x_all, g = v.shape
 
-    def block(succ, classes, prob, reward):
-        # one flat gather with indices computed in the fused loop (5x faster than take_along_axis on CPU)
-        flat = succ[:, :, :, None, None, None] * g + arr.index[classes]  # [Xb, A, K, O, G, Y]
-        nxt = (arr.weight[classes] * flat_v[flat]).sum(-1)  # [Xb, A, K, O, G]
-        return reward + arr.discount * (prob * nxt).sum(axis=(2, 3))
+    if two_stage:
+        rows = v.T[arr.index]  # [C, G, Y, X]
+        interp = (arr.weight[..., None] * rows).sum(axis=2)  # [C, G, X]
+        table = jnp.moveaxis(interp, 2, 1).reshape(-1, g)  # [C X, G]
+
+        def block(succ, classes, prob, reward):
+            nxt = table[classes * x_all + succ[..., None]]  # [Xb, A, K, O, G]
+            return reward + arr.discount * (prob * nxt).sum(axis=(2, 3))
+    else:
+        flat_v = v.reshape(-1)
+
+        def block(succ, classes, prob, reward):
+            flat = succ[:, :, :, None, None, None] * g + arr.index[classes]  # [Xb, A, K, O, G, Y]
+            nxt = (arr.weight[classes] * flat_v[flat]).sum(-1)  # [Xb, A, K, O, G]
+            return reward + arr.discount * (prob * nxt).sum(axis=(2, 3))
 
     return chunked_map(block, (arr.succ, arr.classes, arr.prob, arr.reward), chunks)
 
 
-@partial(jax.jit, static_argnames=("max_sweeps", "progress_every", "chunks"))
-def _grid_vi(arr: _GridArrays, x0, w0, i0, tol, max_sweeps: int, progress_every: int, chunks: int = 1):
+@partial(jax.jit, static_argnames=("max_sweeps", "progress_every", "chunks", "two_stage"))
+def _grid_vi(arr: _GridArrays, x0, w0, i0, tol, max_sweeps: int, progress_every: int, chunks: int = 1, two_stage: bool = False):
     def value0(v):
         return (w0 * v[x0, i0]).sum()
 
     def sweep(carry):
         v, _, i = carry
-        new = jnp.where(arr.terminal[:, None], 0.0, jnp.minimum(_grid_backup(arr, v, chunks).max(axis=1), v))
+        new = jnp.where(arr.terminal[:, None], 0.0, jnp.minimum(_grid_backup(arr, v, chunks, two_stage).max(axis=1), v))
         res = jnp.abs(new - v).max()
         _progress("grid", progress_every, i + 1, res, value0(new), jnp.nan)
         return new, res, i + 1
 
     inf = jnp.asarray(jnp.inf, arr.prob.dtype)
     v, res, sweeps = jax.lax.while_loop(lambda c: (c[2] < max_sweeps) & (c[1] > tol), sweep, (arr.upper0, inf, 0))
-    q = jnp.moveaxis(_grid_backup(arr, v, chunks), 1, 2)
+    q = jnp.moveaxis(_grid_backup(arr, v, chunks, two_stage), 1, 2)
     return v, q, res, sweeps
 
 
@@ -387,7 +401,7 @@ def solve(
         sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies
         sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
         while True:
-            n_chunks = chunks or num_chunks(3 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget)
+            n_chunks = min(num_x, chunks or num_chunks(3 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget))
             arr = _lattice_arrays(m, lat, mdp.v, sigma_values, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
             if mesh is not None:
                 arr = shard_states(arr, mesh, {f: 0 for f in ("gidx", "prob", "reward", "fixed", "fixed_upper", "fixed_lower", "upper0")})
@@ -406,12 +420,14 @@ def solve(
                         time.perf_counter() - start, lat, sigma.astype(jnp.int32), sigma_values)
     bgrid = belief_grid(m, resolution, dtype)
     g = bgrid.points.shape[0]
-    n_chunks = chunks or num_chunks(4 * num_x * per_x * g * m.num_hidden * 4 // ndev, memory_budget)
+    n_chunks = min(num_x, chunks or num_chunks(4 * num_x * per_x * g * m.num_hidden * 4 // ndev, memory_budget))
     arr = _grid_arrays(m, bgrid, mdp.v, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
     if mesh is not None:
         arr = shard_states(arr, mesh, {f: 0 for f in ("succ", "classes", "prob", "reward", "terminal", "upper0")})
     i0, w0 = grid_mod.interpolate(cast(m.initial_belief), resolution)
-    v, q, res, sweeps = _grid_vi(arr, x0, w0, i0, cast(tol), max_sweeps=max_sweeps, progress_every=every, chunks=n_chunks)
+    two_stage = 2 * bgrid.index.size * padded_size(num_x, n_chunks * ndev) * item <= memory_budget
+    v, q, res, sweeps = _grid_vi(arr, x0, w0, i0, cast(tol), max_sweeps=max_sweeps, progress_every=every, chunks=n_chunks,
+                                 two_stage=two_stage)
     value = float((w0 * v[x0, i0]).sum())
     return Solution("grid", v[:num_x], None, q[:num_x], value, value, float("nan"), float(res), int(sweeps),
                     time.perf_counter() - start, bgrid)
