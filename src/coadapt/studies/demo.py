@@ -73,7 +73,7 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
                               preferred_mode=task.preferred_mode)
     robots = {
         "Fixed": fixed_robot(task),
-        "Mutual-adaptation": mutual_robot(task, momdp, solution),
+        "Mutual-adaptation": mutual_robot(task, solution=solution, momdp=momdp),
         "Follow (stand-in for Cross-training)": follow_robot(task),
     }
     results = {}
@@ -105,11 +105,18 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     ax.plot([0, 1], [0, 1], "k--", lw=1)
     ax.set(xlabel="true alpha", ylabel="posterior mean (90% interval)", title="BAM: adaptability recovered")
     _save(fig, out / "alpha_recovery.png", atomic_path)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7, 4))
     names = list(results)
-    ax.bar(range(len(names)), [results[k]["goal1"] for k in names])
+    g1 = np.array([results[k]["goal1"] for k in names])
+    g2 = np.array([results[k]["goal2"] for k in names])
+    ax.bar(range(len(names)), g1, label="Goal 1 (better)")
+    ax.bar(range(len(names)), g2, bottom=g1, label="Goal 2")
+    ax.bar(range(len(names)), 1 - g1 - g2, bottom=g1 + g2, color="lightgrey", label="no goal in 30 steps")
+    for i, k in enumerate(names):
+        ax.text(i, 1.02, f"value {results[k]['value']:.2f}", ha="center")
     ax.set_xticks(range(len(names)), [k.split(" (")[0] for k in names])
-    ax.set(ylabel="share ending at Goal 1", ylim=(0, 1), title="Robots against fresh simulated people")
+    ax.set(ylabel="share of sessions", ylim=(0, 1.12), title=f"Robots against {EVAL_HUMANS} fresh simulated people")
+    ax.legend(loc="center right", fontsize=8)
     _save(fig, out / "goal1_share.png", atomic_path)
     plt.close("all")
     _say(quiet, f"figures in {out}/ ; {time.time() - start:.0f} s in all")
