@@ -12,8 +12,9 @@ in which they kept their own. So every reachable belief is
 and the belief MDP restricted to the reachable beliefs is an MDP on ``(x, n)``: exact,
 with no interpolation. `find_lattice` detects the structure; counts are capped at ``N``,
 and the nodes one step past the cap ("overflow", any ``n_d = N + 1``) get fixed values:
-an upper bound (``b_n . V_mdp(x)``) in the upper iteration and a lower bound on any
-policy's value (``min(0, R_min) / (1 - gamma)``) in the lower one, so both stay certified.
+an upper bound (``b_n . V_mdp(x)``, the value of knowing y) in the upper iteration and,
+in the lower one, the value of committing there to the best known-y optimal policy
+(``max_j b_n . V_j(x)``, which the robot then does), so both bounds stay certified.
 
 Letters: X observed states, Y hidden values, A robot actions, K branches, O observations,
 D count dimensions, N lattice nodes (``(cap + 2) ** D`` with the overflow layer).

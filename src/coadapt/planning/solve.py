@@ -5,11 +5,13 @@ Two solvers share one interface, `solve`:
 * ``"lattice"`` (static hidden value, few distinct likelihood vectors; see
   `coadapt.planning.lattice`): value iteration over ``(x, n)``, the observed state and
   the counts that index every reachable belief exactly. Two value tables are iterated
-  together: ``U`` from above (``U_0 = b . V_mdp``) and ``W`` from below
-  (``W_0 = min(0, R_min) / (1 - gamma)``). Every ``U_n`` bounds ``V*`` from above (the
-  Bellman operator is monotone and ``T U_0 <= U_0``); every ``W_n`` satisfies
-  ``W_n <= T W_n``, so the policy greedy in ``W_n`` has value ``>= W_n`` (its lower bound,
-  certified without a separate evaluation).
+  together: ``U`` from above (``U_0 = b . V_mdp``, the value of knowing y) and ``W`` from
+  below (``W_0 = max_j b . V_j``, the value of committing now to the best known-y optimal
+  policy ``sigma_j``). Every ``U_n`` bounds ``V*`` from above (the Bellman operator is
+  monotone and ``T U_0 <= U_0``); every ``W_n`` satisfies ``W_n <= T W_n``, so the policy
+  greedy in ``W_n`` has value ``>= W_n`` (its lower bound, certified without a separate
+  evaluation). Nodes past the cap keep ``U_0`` and ``W_0``: there the robot commits.
+  Float32 rounding (about 1e-7 relative) is the only slack in these certificates.
 * ``"grid"`` (any MOMDP): value iteration over a Freudenthal grid on the belief simplex
   (`coadapt.planning.grid`), successors' values by barycentric interpolation. Started
   from ``U_0 = b . V_mdp``, every iterate at the grid points bounds ``V*`` from above,
