@@ -110,14 +110,25 @@ def cmd_fit_bam(args) -> int:
     return 0
 
 
+def _auto_resolution(num_hidden: int, max_points: int = 1001) -> int:
+    """The finest Freudenthal resolution with at most ``max_points`` grid points."""
+    from coadapt.planning import num_grid_points
+
+    m = 1
+    while m < 1000 and num_grid_points(num_hidden, m + 1) <= max_points:
+        m += 1
+    return m
+
+
 def _solve_report(momdp, args) -> dict:
     """Solve ``momdp`` and evaluate its policy: the JSON object of SPEC section 5."""
     import jax
 
     from coadapt.planning import evaluate_exact, evaluate_policy, solution_policy, solve
 
+    resolution = args.grid_resolution or _auto_resolution(momdp.num_hidden)
     start = time.perf_counter()
-    solution = solve(momdp, resolution=args.grid_resolution, progress=not args.quiet)
+    solution = solve(momdp, resolution=resolution, progress=not args.quiet)
     seconds = time.perf_counter() - start
     if solution.method == "lattice":
         value = evaluate_exact(momdp, solution)
@@ -258,9 +269,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_fit_bam)
 
     solve_opts = argparse.ArgumentParser(add_help=False)
-    solve_opts.add_argument("--grid-resolution", type=int, default=10, help="M of the Freudenthal belief grid (general models)")
+    solve_opts.add_argument("--grid-resolution", type=int, default=None,
+                            help="M of the Freudenthal belief grid for general models (default: the finest with <= 1001 points)")
     solve_opts.add_argument("--json", action="store_true", help="print one JSON object")
-    solve_opts.add_argument("--episodes", type=int, default=4096, help="episodes to evaluate a grid policy by simulation")
+    solve_opts.add_argument("--episodes", type=int, default=16384, help="episodes to evaluate a grid policy by simulation")
 
     p = sub.add_parser("solve", parents=[common, solve_opts], help="solve a .pomdp or POMDPX model")
     p.add_argument("model")

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from coadapt.planning.momdp import MOMDP
 
@@ -33,8 +34,11 @@ class MDPValues(NamedTuple):
 
 
 def arrays_only(m: MOMDP) -> MOMDP:
-    """The MOMDP without its label tuples, so that it can cross a ``jit`` boundary."""
-    return m._replace(state_labels=(), action_labels=(), hidden_labels=(), observation_labels=())
+    """The MOMDP as JAX arrays without its label tuples, so that it can cross a ``jit``
+    boundary or be closed over by a traced policy (a model read from a file holds NumPy
+    arrays, which traced indices cannot index)."""
+    m = m._replace(state_labels=(), action_labels=(), hidden_labels=(), observation_labels=())
+    return jax.tree_util.tree_map(lambda v: jnp.asarray(v) if isinstance(v, np.ndarray) else v, m)
 
 
 def value_bounds(m: MOMDP):
