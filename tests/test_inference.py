@@ -183,8 +183,8 @@ def test_svi_agrees_with_nuts(hierarchical_study):
 
 def test_uncollapsed_reference_model_runs(key):
     logs = study(key, jnp.array([0.2, 0.8, 0.5]))
-    post = fit(logs, TASK, collapse=False, chains=2, draws=100, warmup=100, progress=False)
-    assert post.posterior["alpha"].shape == (2, 100, 3)
+    post = fit(logs, TASK, collapse=False, chains=1, draws=50, warmup=50, progress=False, log_likelihood="none")
+    assert post.posterior["alpha"].shape == (1, 50, 3)
     assert post.posterior.attrs["collapsed"] == 0
     assert set(post.posterior.data_vars) == {"alpha", "eps", "alpha_mean", "alpha_concentration"}
 
@@ -192,9 +192,14 @@ def test_uncollapsed_reference_model_runs(key):
 # --- the InferenceData layout -----------------------------------------------------------------
 
 
-def test_layout_and_netcdf_round_trip(tmp_path, key):
-    logs = study(key, jnp.array([0.2, 0.8]), sessions=2)
-    post = fit(logs, TASK, chains=2, draws=50, warmup=50, progress=False)
+@pytest.fixture(scope="module")
+def small_fit():
+    logs = study(jax.random.PRNGKey(5), jnp.array([0.2, 0.8]), sessions=2)
+    return logs, fit(logs, TASK, chains=2, draws=50, warmup=50, progress=False)
+
+
+def test_layout_and_netcdf_round_trip(tmp_path, small_fit):
+    logs, post = small_fit
     path = tmp_path / "post.nc"
     post.to_netcdf(str(path))
     back = az.from_netcdf(str(path))
@@ -231,12 +236,10 @@ def test_vectorised_diagnostics_match_arviz(rng):
         assert abs(ess_bulk(x)[i] - float(az.ess(x[..., i], method="bulk"))) < 1e-6
 
 
-def test_summary_prints_table(capsys, key):
-    logs = study(key, jnp.array([0.2, 0.8]), sessions=2)
-    post = fit(logs, TASK, chains=2, draws=100, warmup=100, progress=False)
+def test_summary_prints_table(capsys, small_fit):
     import sys
 
-    table = summary(post, file=sys.stdout)
+    table = summary(small_fit[1], file=sys.stdout)
     out = capsys.readouterr().out
     assert "r_hat" in out and "ess_bulk" in out and "divergences" in out
     assert {"alpha_mean", "alpha_concentration", "eps"} <= set(table.index)

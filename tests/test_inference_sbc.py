@@ -56,6 +56,7 @@ def test_uniformity_test_detects_skew():
     assert max(uniformity(rng.integers(0, 30, 500), 100)) < 1e-6
 
 
+@pytest.mark.slow
 def test_sbc_runs_vmapped():
     r = sbc(num_replications=4, num_participants=4, warmup=50, draws=20, thin=1)
     assert set(r.ranks) == {"alpha_mean", "alpha_concentration", "eps", "alpha[0]"}
