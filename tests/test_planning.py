@@ -345,6 +345,6 @@ def test_chunked_and_sharded_sweeps_agree_with_plain_ones():
         assert other.upper.shape == plain.upper.shape
     small = tiny_static_momdp()
     plain = solve(small, resolution=8, method="grid", progress=False, tol=1e-6)
-    for kw in (dict(chunks=2), dict(devices="all"), dict(memory_budget=1000)):  # the last: one-stage, 3 blocks
+    for kw in (dict(chunks=2), dict(devices="all"), dict(memory_budget=20), dict(memory_budget=1000)):  # one-stage; two-stage in blocks
         other = solve(small, resolution=8, method="grid", progress=False, tol=1e-6, **kw)
         np.testing.assert_allclose(np.asarray(other.upper), np.asarray(plain.upper), atol=1e-5)

@@ -268,9 +268,16 @@ def _grid_backup(arr: _GridArrays, v, chunks: int = 1, two_stage: bool = False):
     x_all, g = v.shape
 
     if two_stage:
-        rows = v.T[arr.index]  # [C, G, Y, X]
-        interp = (arr.weight[..., None] * rows).sum(axis=2)  # [C, G, X]
-        table = jnp.moveaxis(interp, 2, 1).reshape(-1, g)  # [C X, G]
+        def interpolate_block(v_block):  # [Xb, G] -> [C, Xb, G]
+            rows = v_block.T[arr.index]  # [C, G, Y, Xb]
+            return jnp.moveaxis((arr.weight[..., None] * rows).sum(axis=2), 2, 1)
+
+        if chunks == 1:
+            interp = interpolate_block(v)  # [C, X, G]
+        else:  # stage one in blocks of successor states too
+            blocks = jax.lax.map(interpolate_block, v.reshape(chunks, x_all // chunks, g))  # [B, C, Xb, G]
+            interp = jnp.moveaxis(blocks, 0, 1).reshape(-1, x_all, g)
+        table = interp.reshape(-1, g)  # [C X, G]
 
         def block(succ, classes, prob, reward):
             nxt = table[classes * x_all + succ[..., None]]  # [Xb, A, K, O, G]
@@ -422,12 +429,18 @@ def solve(
                         time.perf_counter() - start, lat, sigma.astype(jnp.int32), sigma_values)
     bgrid = belief_grid(m, resolution, dtype)
     g = bgrid.points.shape[0]
-    n_chunks = min(num_x, chunks or num_chunks(4 * num_x * per_x * g * m.num_hidden * 4 // ndev, memory_budget))
+    num_c = bgrid.index.shape[0]
+    # two-stage interpolation when the [C, X, G] table of interpolated values fits a few budgets
+    two_stage = num_c * num_x * g * item <= 4 * memory_budget
+    if two_stage:
+        need = max(2 * num_c * g * m.num_hidden * num_x * item, 3 * num_x * per_x * g * item)
+    else:
+        need = 4 * num_x * per_x * g * m.num_hidden * 4
+    n_chunks = min(num_x, chunks or num_chunks(need // ndev, memory_budget))
     arr = _grid_arrays(m, bgrid, mdp.v, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
     if mesh is not None:
         arr = shard_states(arr, mesh, {f: 0 for f in ("succ", "classes", "prob", "reward", "terminal", "upper0")})
     i0, w0 = grid_mod.interpolate(cast(m.initial_belief), resolution)
-    two_stage = 2 * bgrid.index.size * padded_size(num_x, n_chunks * ndev) * item <= memory_budget
     v, q, res, sweeps = _grid_vi(arr, x0, w0, i0, cast(tol), max_sweeps=max_sweeps, progress_every=every, chunks=n_chunks,
                                  two_stage=two_stage)
     value = float((w0 * v[x0, i0]).sum())
