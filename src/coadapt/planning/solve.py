@@ -129,7 +129,7 @@ def _progress(tag, every, i, residual, upper, lower):
 
 class _LatticeArrays(NamedTuple):
     gidx: jax.Array  # int32 [X, A, K, O] successor slab: succ * (D + 1) + class
-    prob: jax.Array  # [X, A, K, O, N] P(k, o | x, b_n, a)
+    prob: jax.Array  # [X, A or 1, K, O, N] P(k, o | x, b_n, a)
     reward: jax.Array  # [X, A, N] b_n . R(x, a)
     shift: jax.Array  # int32 [D + 1, N]
     fixed: jax.Array  # bool [X, N] terminal or overflow
@@ -184,6 +184,8 @@ def _lattice_vi(arr: _LatticeArrays, x0, tol, gap_tol, max_sweeps: int, progress
 
 def _lattice_arrays(m: MOMDP, lat: Lattice, v_mdp, sigma_values, dtype, pad_to: int = 0) -> _LatticeArrays:
     lik = likelihoods(m)  # [X, A, K, O, Y]
+    if np.array_equal(lik, np.broadcast_to(lik[:, :1], lik.shape)):
+        lik = lik[:, :1]  # the branch does not depend on the action (BAM: the human moves at once): store one
     beliefs = np.asarray(lat.beliefs, np.float64)
     prob = np.einsum("ny,xakoy->xakon", beliefs, lik)
     reward = np.einsum("ny,xay->xan", beliefs, np.asarray(m.reward, np.float64))
