@@ -1,6 +1,7 @@
 """Strict test setup: CPU, two host devices (for sharding tests), a seed per test."""
 
 import os
+import zlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
@@ -13,13 +14,17 @@ import pytest  # noqa: E402
 @pytest.fixture
 def key(request):
     """A PRNG key derived from the test's name: reproducible and distinct per test."""
-    seed = abs(hash(request.node.nodeid)) % (2**31)
-    return jax.random.PRNGKey(seed)
+    return jax.random.PRNGKey(_seed(request))
 
 
 @pytest.fixture
 def rng(request):
-    return np.random.default_rng(abs(hash(request.node.nodeid)) % (2**31))
+    return np.random.default_rng(_seed(request))
+
+
+def _seed(request) -> int:
+    """A seed from the test's id that is the same in every run (``hash`` is salted)."""
+    return zlib.crc32(request.node.nodeid.encode()) % (2**31)
 
 
 @pytest.fixture
