@@ -50,6 +50,17 @@ def test_posterior_predictive_replays_logged_steps(logs_k3):
     assert np.corrcoef(share[ok], alpha[ok])[0, 1] > 0.8
 
 
+def test_simulated_predictive_goal_share_tracks_alpha(logs_k3):
+    from coadapt.inference import simulate_predictive
+
+    post = fit(logs_k3, TASK, alpha_prior="grid", eps=0.05, progress=False)
+    sim = simulate_predictive(post, TASK, fixed_robot(TASK), num_draws=10, seed=2)
+    assert sim["final_state"].dims == ("draw", "participant", "session")
+    goal1 = (sim["final_state"] == TASK.num_states - 1).mean(("draw", "session")).values
+    alpha = post.posterior["alpha"].mean(("chain", "draw")).values
+    assert np.corrcoef(goal1, alpha)[0, 1] > 0.5
+
+
 def test_uniformity_test_detects_skew():
     rng = np.random.default_rng(0)
     assert min(uniformity(rng.integers(0, 101, 500), 100)) > 0.01

@@ -6,7 +6,7 @@ from coadapt.inference.diagnostics import ess_bulk, rhat
 from coadapt.inference.compare import compare_k, null_fit
 from coadapt.inference.fit import fit
 from coadapt.inference.generic import fit_numpyro
-from coadapt.inference.predictive import posterior_predictive
+from coadapt.inference.predictive import posterior_predictive, simulate_predictive
 from coadapt.inference.sbc import SBCResult, sbc, uniformity
 from coadapt.inference.runners import Draws, chain_method, run_nuts, run_svi
 from coadapt.inference.summary import diagnostics, summary
@@ -14,5 +14,5 @@ from coadapt.inference.summary import diagnostics, summary
 __all__ = [
     "Draws", "SBCResult", "beta_conditional_draws", "chain_method", "compare_k", "diagnostics", "ess_bulk", "fit",
     "fit_bam", "fit_features", "fit_numpyro", "grid_conditional_draws", "null_fit", "posterior_predictive", "rhat",
-    "run_nuts", "run_svi", "sbc", "summary", "uniformity",
+    "run_nuts", "run_svi", "sbc", "simulate_predictive", "summary", "uniformity",
 ]

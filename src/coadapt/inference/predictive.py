@@ -72,3 +72,47 @@ def posterior_predictive(idata, sessions, task, *, num_draws: int = 200, seed: i
     out = idata.copy()
     out.add_groups(posterior_predictive=ds)
     return out
+
+
+def simulate_predictive(idata, task, robot, *, num_draws: int = 20, num_sessions: int = 3, max_steps: int | None = None,
+                        seed: int = 0, preferred_mode=None):
+    """Fresh sessions simulated with BAM for posterior draws of every participant.
+
+    Each of ``num_draws`` posterior draws (thinned evenly) plays every participant, with
+    their ``(alpha_i, eps)`` of that draw, against ``robot`` for ``num_sessions``
+    sessions (``k`` from the fit's attrs).
+
+    Returns:
+      `xarray.Dataset` with ``final_state`` (draw, participant, session) and
+      ``discounted_return`` (draw, participant, session).
+
+    Example:
+      >>> import jax
+      >>> from coadapt.tasks import table_carrying, simulate
+      >>> from coadapt.robots import fixed_robot
+      >>> from coadapt.inference import fit
+      >>> task = table_carrying()
+      >>> logs, _ = simulate(task, fixed_robot(task), bam.human_policy(task, 3), bam.Params.create([0.3, 0.7]), jax.random.PRNGKey(0), 2)
+      >>> post = fit(logs, task, alpha_prior="grid", eps=0.05, progress=False)
+      >>> simulate_predictive(post, task, fixed_robot(task), num_draws=5)["final_state"].shape
+      (5, 2, 3)
+    """
+    from coadapt.tasks.simulate import simulate
+
+    post = idata.posterior
+    k = int(post.attrs.get("k", 3))
+    alpha = np.asarray(post["alpha"].values, np.float32).reshape(-1, post.sizes["participant"])
+    eps = (np.asarray(post["eps"].values, np.float32).reshape(-1) if "eps" in post
+           else np.full(alpha.shape[0], float(post.attrs["eps_fixed"]), np.float32))
+    keep = np.unique(np.linspace(0, alpha.shape[0] - 1, num_draws).astype(int))
+    a, e = alpha[keep], np.broadcast_to(eps[keep, None], alpha[keep].shape)
+    pref = task.preferred_mode if preferred_mode is None else preferred_mode
+    params = bam.Params.create(a.reshape(-1), e.reshape(-1), pref)
+    _, out = simulate(task, robot, bam.human_policy(task, k), params, jax.random.PRNGKey(seed), num_sessions, max_steps)
+    shape = a.shape + (num_sessions,)
+    dims = ("draw", "participant", "session")
+    return xr.Dataset(
+        {"final_state": (dims, np.asarray(out.final_state).reshape(shape)),
+         "discounted_return": (dims, np.asarray(out.discounted_return).reshape(shape))},
+        coords={"draw": keep, "participant": post["participant"].values, "session": np.arange(num_sessions)},
+    )
