@@ -48,7 +48,7 @@ def fit_features(
     session_ids=None,
     k: int = 3,
     alpha_prior: str = "hierarchical",
-    alpha_grid=bm.DEFAULT_GRID,
+    alpha_grid=None,
     eps: float | None = None,
     method: str = "nuts",
     chains: int = 4,
@@ -70,7 +70,7 @@ def fit_features(
       participant_ids, session_ids: id arrays (default ``0..P-1`` / ``0..S-1``).
       k: the history length the features were computed with (recorded in attrs).
       alpha_prior: ``"hierarchical"`` (default), ``"uniform"`` or ``"grid"``.
-      alpha_grid: the grid values for ``"grid"``.
+      alpha_grid: the grid values for ``"grid"`` (None: ``0, 0.25, 0.5, 0.75, 1``).
       eps: fixed noise, or None to infer it (``eps ~ Beta(1, 19)``).
       method: ``"nuts"`` or ``"svi"``.
       chains, draws, warmup: NUTS settings (SVI: ``chains * draws`` draws from the guide).
@@ -87,6 +87,7 @@ def fit_features(
     Returns:
       `arviz.InferenceData` in the layout of `coadapt.inference.idata`.
     """
+    alpha_grid = bm.DEFAULT_GRID if alpha_grid is None else tuple(float(v) for v in alpha_grid)
     if alpha_prior not in PRIORS:
         raise ValueError(f"unknown alpha_prior {alpha_prior!r} (expected one of: {', '.join(PRIORS)})")
     if method not in ("nuts", "svi"):
