@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 import traceback
@@ -104,8 +105,7 @@ def cmd_fit_bam(args) -> int:
         raise UsageError(str(e)) from None
     with atomic_path(args.out) as tmp:
         idata.to_netcdf(tmp)
-    if not args.quiet:
-        print(summary(idata))
+    summary(idata, quiet=args.quiet)
     _log(args, f"wrote {args.out}")
     return 0
 
@@ -300,7 +300,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _host_devices(count: int = 4) -> None:
+    """Give JAX several host devices so NUTS chains run in parallel on CPU.
+
+    Must run before JAX starts; a user's own ``XLA_FLAGS`` device count wins.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags and "jax" not in sys.modules:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+
+
 def main(argv=None) -> int:
+    _host_devices()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
