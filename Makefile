@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(BIN)/coadapt demo --out coadapt-demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q --nbmake --nbmake-timeout=600 -p no:cacheprovider tests notebooks
+	$(BIN)/python -m pytest -n 2 -q --nbmake --nbmake-timeout=600 -p no:cacheprovider --doctest-modules tests notebooks src/coadapt
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow tests -p no:cacheprovider

@@ -15,11 +15,11 @@ def atomic_path(path):
     On an exception the temporary file is removed and ``path`` is left untouched.
 
     Example:
-      >>> import tempfile, os
-      >>> d = tempfile.mkdtemp()
-      >>> with atomic_path(os.path.join(d, "out.txt")) as tmp:
-      ...     _ = open(tmp, "w").write("done")
-      >>> open(os.path.join(d, "out.txt")).read()
+      >>> import tempfile, pathlib
+      >>> target = pathlib.Path(tempfile.mkdtemp()) / "out.txt"
+      >>> with atomic_path(target) as tmp:
+      ...     _ = pathlib.Path(tmp).write_text("done")
+      >>> target.read_text()
       'done'
     """
     path = Path(path)

@@ -30,7 +30,7 @@ def table_carrying(
 
     Example:
       >>> task = table_carrying()
-      >>> task.next_state[4, 0, 0], task.next_state[4, 0, 1]
+      >>> int(task.next_state[4, 0, 0]), int(task.next_state[4, 0, 1])   # cw together; disagreeing
       (5, 4)
       >>> long = table_carrying(num_angles=43, start_state=19, discount=0.95 ** (1 / 3))
     """
