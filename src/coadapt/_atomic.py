@@ -28,6 +28,8 @@ def atomic_path(path):
     os.close(fd)
     try:
         yield tmp
+        with open(tmp, "rb") as f:  # the data is on disk before the name points at it
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

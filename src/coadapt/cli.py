@@ -134,12 +134,11 @@ def _solve_report(momdp, args) -> dict:
         value = evaluate_exact(momdp, solution)
     else:
         value = evaluate_policy(momdp, solution_policy(solution, momdp), jax.random.PRNGKey(args.seed), args.episodes)
-    nodes = solution.upper.shape[-1] * (1 if solution.method == "grid" else 1)
     return solution, {
         "value_initial_belief": float(solution.value),
         "upper_bound": float(solution.upper_bound),
         "policy_value": {"mean": float(value.mean), "ci95": [float(value.ci95[0]), float(value.ci95[1])]},
-        "grid_points": int(nodes),
+        "grid_points": int(solution.upper.shape[-1]),  # belief nodes per observed state
         "sweeps": int(solution.sweeps),
         "residual": float(solution.residual),
         "seconds": float(seconds),

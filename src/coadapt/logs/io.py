@@ -7,15 +7,14 @@ writes atomically and its files read back into the same `Sessions`.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
 import os
-import secrets
 
 import numpy as np
 
+from coadapt._atomic import atomic_path
 from coadapt.logs import _formats
 from coadapt.logs.sessions import Sessions
 from coadapt.logs.validate import LogError, Record, _integer, _text, check
@@ -161,12 +160,9 @@ def write_logs(sessions: Sessions, path) -> None:
     if kind not in _formats.LOG_SUFFIXES:
         raise ValueError(f"{path}: unsupported file type {kind or '(none)'!r} (expected one of: {', '.join(_formats.LOG_SUFFIXES)})")
     columns = _columns(sessions)
-    if kind == ".csv":
-        _atomic_write(path, lambda f: _write_csv(f, columns))
-    elif kind == ".jsonl":
-        _atomic_write(path, lambda f: _write_jsonl(f, columns))
-    else:
-        _atomic_write(path, lambda f: _write_parquet(f, columns))
+    write = {".csv": _write_csv, ".jsonl": _write_jsonl}.get(kind, _write_parquet)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        write(f, columns)
 
 
 def _columns(sessions: Sessions) -> dict:
@@ -240,29 +236,6 @@ def _label_values(labels, index) -> list:
     return [labels[i] for i in index]
 
 
-def _atomic_write(path: str, write) -> None:
-    """Call ``write(binary_file)`` on a temporary file next to ``path``, then rename it."""
-    directory = os.path.dirname(os.path.abspath(path))
-    base = os.path.basename(path)
-    while True:
-        tmp = os.path.join(directory, f".{base}.{secrets.token_hex(6)}.tmp")
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # 0o666 & ~umask, as open() does
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def _write_csv(f, columns: dict) -> None:
     text = io.TextIOWrapper(f, encoding="utf-8", newline="", write_through=True)
     try:
@@ -271,7 +244,7 @@ def _write_csv(f, columns: dict) -> None:
         writer.writerows(zip(*columns.values()))
         text.flush()
     finally:
-        text.detach()  # leave ``f`` open for the caller's fsync
+        text.detach()  # leave ``f`` open for the caller to close
 
 
 def _write_jsonl(f, columns: dict) -> None:

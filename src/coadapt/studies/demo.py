@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from coadapt._atomic import atomic_path
+
 STUDY = dict(participants=24, sessions=3, alpha_dist="beta:1.2,1.2", eps=0.05, k=3)
 EVAL_HUMANS = 1000
 
@@ -29,7 +31,6 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from coadapt._atomic import atomic_path
     from coadapt.inference import fit
     from coadapt.models import bam
     from coadapt.models.population import sample_alpha
@@ -104,7 +105,7 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     ax.errorbar(alpha_true, mean, yerr=[mean - lo, hi - mean], fmt="o", alpha=0.8)
     ax.plot([0, 1], [0, 1], "k--", lw=1)
     ax.set(xlabel="true alpha", ylabel="posterior mean (90% interval)", title="BAM: adaptability recovered")
-    _save(fig, out / "alpha_recovery.png", atomic_path)
+    _save(fig, out / "alpha_recovery.png")
     fig, ax = plt.subplots(figsize=(7, 4))
     names = list(results)
     g1 = np.array([results[k]["goal1"] for k in names])
@@ -117,13 +118,13 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     ax.set_xticks(range(len(names)), [k.split(" (")[0] for k in names])
     ax.set(ylabel="share of sessions", ylim=(0, 1.12), title=f"Robots against {EVAL_HUMANS} fresh simulated people")
     ax.legend(loc="center right", fontsize=8)
-    _save(fig, out / "goal1_share.png", atomic_path)
+    _save(fig, out / "goal1_share.png")
     plt.close("all")
     _say(quiet, f"figures in {out}/ ; {time.time() - start:.0f} s in all")
     return 0
 
 
-def _save(fig, path, atomic_path) -> None:
+def _save(fig, path) -> None:
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

@@ -1,30 +1,13 @@
-"""Shared helpers for the writers: atomic file output, exact numbers, safe names."""
+"""Shared helpers for the writers: exact numbers and safe names."""
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 
 import numpy as np
 
 _RESERVED = {"discount", "values", "states", "actions", "observations", "start", "include", "exclude",
              "uniform", "identity", "reward", "cost", "null", "t", "o", "r"}
-
-
-def atomic_write(path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def fmt(v) -> str:

@@ -19,7 +19,8 @@ import re
 
 import numpy as np
 
-from coadapt.planning.formats._io import atomic_write, fmt, names
+from coadapt._atomic import atomic_path
+from coadapt.planning.formats._io import fmt, names
 from coadapt.planning.formats.errors import FormatError
 from coadapt.planning.formats.joint import flatten_momdp
 from coadapt.planning.momdp import MOMDP
@@ -104,7 +105,9 @@ def write_pomdp(momdp: MOMDP, path) -> None:
         for s in range(s_n):
             if rew[a, s] != 0:
                 out.append(f"R: {an[a]} : {sn[s]} : * : * {fmt(rew[a, s])}")
-    atomic_write(path, "\n".join(out) + "\n")
+    text = "\n".join(out) + "\n"
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
 
 
 def _row(tag, head, row, col_names):

@@ -25,7 +25,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from coadapt.planning.formats._io import atomic_write, fmt, names
+from coadapt._atomic import atomic_path
+from coadapt.planning.formats._io import fmt, names
 from coadapt.planning.formats._tables import read_table
 from coadapt.planning.formats.errors import FormatError
 from coadapt.planning.formats.joint import absorb_terminals, as_numpy, hidden_or_identity, momdp_from_joint
@@ -243,7 +244,9 @@ def write_pomdpx(momdp: MOMDP, path) -> None:
             r = m.reward[x, a] if has_y else m.reward[x, a, :1]
             _entry(param, [an[a]] + X(x) + Yd, r, "ValueTable")
     ET.indent(root)
-    atomic_write(path, '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n")
+    text = '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
 
 
 def _cond(parent, var, parents, rows):
