@@ -28,23 +28,41 @@ from coadapt.planning import bam_momdp, evaluate_exact, make_step, solution_poli
 from coadapt.planning.lattice import find_lattice
 from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
 from coadapt.planning.grid import interpolate
-from coadapt.planning.solve import _grid_arrays, _grid_vi, _lattice_arrays, _lattice_vi, belief_grid
+from coadapt.planning.lattice_vi import lattice_tables, lattice_value_iteration
+from coadapt.planning.solve import _grid_arrays, _grid_vi, belief_grid
 from coadapt.tasks import table_carrying
 
 
-def numpy_sweep(v, prob, reward, gidx, shift, fixed, fixed_upper, fixed_lower, discount):
-    """The lattice sweep in plain NumPy (reference): the same algorithm as `_lattice_vi`'s body.
+def numpy_sweep(v, start, prob, reward, fixed, discount):
+    """The lattice sweep in plain NumPy (reference): the same algorithm and tables as `lattice_value_iteration`.
 
-    ``v [2, X, N]`` (upper, lower) -> the next ``[2, X, N]``.
+    ``v [2, X, N]`` (upper, lower) -> the next ``[2, X, N]``. Each (state, action, branch)
+    reads the ``N`` contiguous successor values at its flat offset; a sliding-window view
+    makes that one row gather (``np.take`` of whole rows), the fastest NumPy form measured.
     """
     h, x, n = v.shape
-    vs = v[:, :, shift].reshape(h, x * shift.shape[0], n)  # shifted copies per class
-    nxt = vs[:, gidx]  # [2, X, A, K, O, N]
-    q = reward[None] + discount * (prob[None] * nxt).sum(axis=(3, 4))  # [2, X, A, N]
-    new = q.max(axis=2)
-    up = np.where(fixed, fixed_upper, np.minimum(new[0], v[0]))
-    low = np.where(fixed, fixed_lower, np.maximum(new[1], v[1]))
-    return np.stack([up, low])
+    windows = np.lib.stride_tricks.sliding_window_view(v.reshape(-1), n)  # windows[i] = flat[i : i + n]
+    base = (np.arange(h) * x * n)[:, None, None, None]
+    rows = windows[base + start[None]]  # [2, X, A, B, N]
+    pa = prob[None]  # [1, X, A|1, B-1, N]
+    expect = rows[..., -1, :] + (pa * (rows[..., :-1, :] - rows[..., -1:, :])).sum(axis=3)
+    best = (reward[None] + discount * expect).max(axis=2)  # [2, X, N]
+    clamped = np.stack([np.minimum(best[0], v[0]), np.maximum(best[1], v[1])])
+    return np.where(fixed[None], v, clamped)
+
+
+def numpy_sweep_indexed(v, succ_node, prob_all, reward, fixed, discount):
+    """The textbook NumPy form of the same backup: a successor index per (state, action, branch, node).
+
+    ``succ_node [X, A, B, N]`` flat index of each successor value, ``prob_all [X, A|1, B, N]``.
+    Kept to show what the slice formulation buys NumPy as well.
+    """
+    h, x, n = v.shape
+    flat = v.reshape(h, -1)
+    nxt = flat[:, succ_node]  # [2, X, A, B, N]: one scalar gather per element
+    best = (reward[None] + discount * (prob_all[None] * nxt).sum(axis=3)).max(axis=2)
+    clamped = np.stack([np.minimum(best[0], v[0]), np.maximum(best[1], v[1])])
+    return np.where(fixed[None], v, clamped)
 
 
 def numpy_grid_sweep(v, succ, classes, index, weight, prob, reward, terminal, discount):
@@ -92,24 +110,33 @@ def _timed(fn) -> float:
 
 
 def sweep_figures(m, cap, sweeps: int = 40):
-    """Per-sweep seconds of the jitted and the NumPy lattice sweep, and the bytes a sweep moves."""
+    """Per-sweep seconds of the jitted and the NumPy lattice sweeps, and the bytes a sweep moves."""
     mm = arrays_only(m)
     mdp = mdp_values(mm)
     sigma = jnp.argmax(mdp.q, axis=1).T
     lat = find_lattice(mm, cap)
-    arr = _lattice_arrays(mm, lat, mdp.v, policy_values(mm, sigma), jnp.float32)
+    arr = lattice_tables(mm, lat, mdp.v, policy_values(mm, sigma), jnp.float32)
     x0 = int(mm.initial_state)
     never = jnp.asarray(-1.0, jnp.float32)
-    run = lambda n: jax.block_until_ready(_lattice_vi(arr, x0, never, never, max_sweeps=n, progress_every=0))
+    run = lambda n: jax.block_until_ready(lattice_value_iteration(arr, x0, never, never, max_sweeps=n))
     run(sweeps), run(2 * sweeps)  # compile both
     jax_per_sweep = (min(_timed(lambda: run(2 * sweeps)) for _ in range(7)) - min(_timed(lambda: run(sweeps)) for _ in range(7))) / sweeps
     a = {k: np.asarray(v) for k, v in arr._asdict().items()}
+    a["prob"] = a["lik"] @ a["beliefs"]  # [X, A|1, B-1, N] the belief-weighted tables, precomputed for NumPy
+    a["reward"] = a["reward"] @ a["beliefs"]  # [X, A, N]
     v = np.stack([np.where(a["fixed"], a["fixed_upper"], a["upper0"]), a["fixed_lower"]])
-    args = (a["prob"], a["reward"], a["gidx"], a["shift"], a["fixed"], a["fixed_upper"], a["fixed_lower"], float(a["discount"]))
-    numpy_sweep(v, *args)
-    np_per_sweep = min(_timed(lambda: numpy_sweep(v, *args)) for _ in range(7))
-    moved = a["prob"].nbytes + a["reward"].nbytes + 2 * 2 * v[0].nbytes  # read tables + read/write 2 value tables
-    return jax_per_sweep, np_per_sweep, moved, a["prob"].shape
+    discount = float(a["discount"])
+    reps = 7 if v.size < 2_000_000 else 3
+    nxt = numpy_sweep(v, a["start"], a["prob"], a["reward"], a["fixed"], discount)
+    np_per_sweep = min(_timed(lambda: numpy_sweep(v, a["start"], a["prob"], a["reward"], a["fixed"], discount)) for _ in range(reps))
+    jax_next = np.stack([np.asarray(t) for t in lattice_value_iteration(arr, x0, never, never, max_sweeps=1)[:2]])
+    assert np.allclose(nxt, jax_next, rtol=1e-5, atol=1e-5), "the NumPy reference and the jitted sweep disagree"
+    n = v.shape[2]
+    succ_node = a["start"][..., None] + np.arange(n)  # [X, A, B, N]
+    prob_all = np.concatenate([a["prob"], 1.0 - a["prob"].sum(axis=2, keepdims=True)], axis=2)
+    idx_per_sweep = min(_timed(lambda: numpy_sweep_indexed(v, succ_node, prob_all, a["reward"], a["fixed"], discount)) for _ in range(reps))
+    moved = a["prob"].nbytes + a["reward"].nbytes + a["fixed"].nbytes + 2 * v.nbytes  # read the tables, read/write both value tables
+    return jax_per_sweep, np_per_sweep, idx_per_sweep, moved, a["prob"].shape
 
 
 def step_latency(m, sol, calls: int = 2000) -> float:
@@ -198,9 +225,10 @@ def main():
         print(f"solve (incl. compilation)   {sol.seconds:8.3f} s   {sol.sweeps} sweeps, residual {sol.residual:.2e}")
         print(f"bounds at the start         lower {sol.lower_bound:.6f}  upper {sol.upper_bound:.6f}  "
               f"gap {100 * sol.gap:.4f}%   (exact policy value {exact.mean:.6f})")
-        t_jax, t_np, moved, shape = sweep_figures(m, sol.nodes.cap)
+        t_jax, t_np, t_idx, moved, shape = sweep_figures(m, sol.nodes.cap)
         print(f"sweep, jitted JAX           {1e3 * t_jax:8.3f} ms")
-        print(f"sweep, NumPy reference      {1e3 * t_np:8.3f} ms   ratio {t_np / t_jax:6.1f}x")
+        print(f"sweep, NumPy reference      {1e3 * t_np:8.3f} ms   ratio {t_np / t_jax:6.1f}x   (same algorithm, slice gathers)")
+        print(f"sweep, NumPy per-node index {1e3 * t_idx:8.3f} ms   ratio {t_idx / t_jax:6.1f}x   (textbook indexing)")
         print(f"bytes per sweep             {moved / 1e6:8.2f} MB  -> at copy bandwidth {1e3 * moved / bw:.3f} ms "
               f"({moved / t_jax / 1e9:.1f} GB/s achieved, {100 * moved / t_jax / bw:.0f}% of copy)")
         t_jax, t_np, moved, g = grid_sweep_figures(m, 4)

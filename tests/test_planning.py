@@ -217,6 +217,44 @@ def test_lattice_solver_matches_brute_force_on_tiny_momdp():
     assert abs(sim.mean - exact.mean) <= 4 * sim.stderr
 
 
+def observed_static_momdp():
+    """`tiny_static_momdp` with a y-dependent observation of two values after action 1 (more likelihood classes)."""
+    m = tiny_static_momdp()
+    obs = np.ones((3, 2, 2, 2)) * 0.5  # [X', A, Y, O]
+    obs[:, 1] = [[0.9, 0.1], [0.25, 0.75]]
+    return m._replace(observation=jnp.asarray(obs, jnp.float32))
+
+
+@pytest.mark.parametrize("make", [tiny_static_momdp, observed_static_momdp])
+@pytest.mark.parametrize("chunks", [1, 2])
+def test_lattice_backup_matches_the_per_node_definition(make, chunks):
+    from coadapt.planning.lattice import likelihoods
+    from coadapt.planning.lattice_vi import lattice_q, lattice_tables
+
+    m = make()
+    validate_momdp(m)
+    lat = find_lattice(m, cap=4, max_dims=8)
+    x, y = m.num_states, m.num_hidden
+    tables = lattice_tables(m, lat, np.zeros((x, y)), np.zeros((1, x, y)), jnp.float32, num_states=4)
+    v = np.random.default_rng(0).normal(size=(2, 4, lat.counts.shape[0]))
+    q = np.asarray(lattice_q(tables, jnp.asarray(v, jnp.float32), chunks))  # [H, X, A, N]
+    # the definition, node by node: Q(x, n, a) = b_n.R + gamma sum_{k,o} P(k, o | x, a, b_n) V(x'_k, shift_c(n))
+    lik, b = likelihoods(m), np.asarray(lat.beliefs, np.float64)
+    shift, classes, succ = np.asarray(lat.shift), np.asarray(lat.classes), np.asarray(m.successor)
+    g, reward = float(m.discount), np.asarray(m.reward, np.float64)
+    fixed = np.asarray(m.terminal)[:, None] | np.asarray(lat.overflow)[None, :]
+    checked = 0
+    for xi, ai, ni in itertools.product(range(x), range(m.num_actions), range(len(b))):
+        if fixed[xi, ni]:
+            continue
+        want = b[ni] @ reward[xi, ai] + g * sum(
+            (lik[xi, ai, ki, oi] @ b[ni]) * v[:, succ[xi, ai, ki], shift[classes[xi, ai, ki, oi], ni]]
+            for ki in range(m.num_branches) for oi in range(m.num_observations))
+        np.testing.assert_allclose(q[:, xi, ai, ni], want, rtol=1e-5, atol=1e-5)
+        checked += 1
+    assert checked > 20
+
+
 def test_lattice_counts_index_the_exact_belief():
     m = tiny_static_momdp()
     lat = find_lattice(m, cap=6)

@@ -107,22 +107,9 @@ def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096,
     return PolicyValue(mean, (mean - 1.96 * se - tail, mean + 1.96 * se + tail), se, int(num_episodes))
 
 
-@partial(jax.jit, static_argnames=("max_sweeps",))
-def _lattice_policy_eval(prob, reward, gidx, shift, fixed, fixed_val, actions, discount, tol, max_sweeps: int):
-    """Iterate ``V = R_pi + gamma P_pi V`` on the lattice; ``actions [X, N]``."""
-    def body(carry):
-        v, _, i = carry
-        x, n = v.shape
-        vs = v[:, shift].reshape(x * shift.shape[0], n)
-        nxt = vs[gidx]  # [X, A, K, O, N]
-        q = reward + discount * (prob * nxt).sum(axis=(2, 3))  # [X, A, N]
-        new = jnp.take_along_axis(q, actions[:, None, :], axis=1)[:, 0]
-        new = jnp.where(fixed, fixed_val, new)
-        return new, jnp.abs(new - v).max(), i + 1
-
-    v0 = jnp.where(fixed, fixed_val, 0.0)
-    v, res, _ = jax.lax.while_loop(lambda c: (c[1] > tol) & (c[2] < max_sweeps), body, (v0, jnp.asarray(jnp.inf, v0.dtype), 0))
-    return v, res
+def _pad_states(table, tables):
+    """Pad a per-state ``[X, N]`` table with zeros to the lattice tables' (padded) states."""
+    return jnp.concatenate([table, jnp.zeros((tables.fixed.shape[0] - table.shape[0],) + table.shape[1:], table.dtype)])
 
 
 def evaluate_exact(momdp: MOMDP, solution, tol: float = 1e-7, max_sweeps: int = 100_000) -> PolicyValue:
@@ -142,16 +129,15 @@ def evaluate_exact(momdp: MOMDP, solution, tol: float = 1e-7, max_sweeps: int = 
       >>> sol.lower_bound - 1e-4 <= v.mean <= sol.upper_bound + 1e-4
       True
     """
-    from coadapt.planning.solve import _lattice_arrays
+    from coadapt.planning.lattice_vi import lattice_policy_values, lattice_tables
 
     if solution.method != "lattice":
         raise ValueError("evaluate_exact: needs a 'lattice' solution (use evaluate_policy for the grid)")
     m = arrays_only(momdp)
     dtype = solution.q.dtype
-    arr = _lattice_arrays(m, solution.nodes, jnp.zeros((m.num_states, m.num_hidden)), solution.commit_values, dtype)
-    actions = jnp.argmax(solution.q, axis=2).astype(jnp.int32)  # [X, N]
-    v, res = _lattice_policy_eval(arr.prob, arr.reward, arr.gidx, arr.shift, arr.fixed, arr.fixed_lower, actions,
-                                  arr.discount, jnp.asarray(tol, dtype), max_sweeps=max_sweeps)
+    arr = lattice_tables(m, solution.nodes, jnp.zeros((m.num_states, m.num_hidden)), solution.commit_values, dtype)
+    actions = _pad_states(jnp.argmax(solution.q, axis=2).astype(jnp.int32), arr)  # [X, N]
+    v, res = lattice_policy_values(arr, arr.fixed_lower, actions, jnp.asarray(tol, dtype), max_sweeps=max_sweeps)
     x0 = int(m.initial_state)
     val = float(v[x0, 0])
     g = float(m.discount)
@@ -180,8 +166,8 @@ def evaluate_on_lattice(momdp: MOMDP, policy: Policy, cap: int = 40, tol: float 
       True
     """
     from coadapt.planning.lattice import find_lattice
+    from coadapt.planning.lattice_vi import lattice_policy_values, lattice_tables
     from coadapt.planning.policy import PolicyState
-    from coadapt.planning.solve import _lattice_arrays
 
     m = arrays_only(momdp)
     lat = find_lattice(m, cap, max_dims=3)
@@ -189,7 +175,7 @@ def evaluate_on_lattice(momdp: MOMDP, policy: Policy, cap: int = 40, tol: float 
         raise ValueError("evaluate_on_lattice: the MOMDP has no count lattice (use evaluate_policy)")
     dtype = m.reward.dtype
     num_x, num_y = m.num_states, m.num_hidden
-    arr = _lattice_arrays(m, lat, jnp.zeros((num_x, num_y)), jnp.zeros((1, num_x, num_y)), dtype)
+    arr = lattice_tables(m, lat, jnp.zeros((num_x, num_y)), jnp.zeros((1, num_x, num_y)), dtype)
 
     @jax.jit
     def table(beliefs, counts):
@@ -200,15 +186,14 @@ def evaluate_on_lattice(momdp: MOMDP, policy: Policy, cap: int = 40, tol: float 
         over_nodes = jax.vmap(at, in_axes=(0, 0, None))
         return jax.vmap(lambda x: over_nodes(beliefs, counts, x))(jnp.arange(num_x))
 
-    actions = table(lat.beliefs.astype(dtype), lat.counts).astype(jnp.int32)  # [X, N]
+    actions = _pad_states(table(lat.beliefs.astype(dtype), lat.counts).astype(jnp.int32), arr)  # [X, N]
     beliefs = lat.beliefs.astype(dtype)
     lo = jnp.einsum("ny,xy->xn", beliefs, worst_values(m))  # no policy does worse than the worst known-y one
     hi = jnp.einsum("ny,xy->xn", beliefs, mdp_values(m).v)  # nor better than knowing y
     out = []
     for bound in (lo, hi):
-        fixed_val = jnp.where(m.terminal[:, None], 0.0, bound)
-        v, res = _lattice_policy_eval(arr.prob, arr.reward, arr.gidx, arr.shift, arr.fixed, fixed_val, actions,
-                                      arr.discount, jnp.asarray(tol, dtype), max_sweeps=max_sweeps)
+        fixed_val = _pad_states(jnp.where(m.terminal[:, None], 0.0, bound), arr)
+        v, res = lattice_policy_values(arr, fixed_val, actions, jnp.asarray(tol, dtype), max_sweeps=max_sweeps)
         out.append((float(v[int(m.initial_state), 0]), float(res)))
     g = float(m.discount)
     err = g * max(r for _, r in out) / (1 - g)

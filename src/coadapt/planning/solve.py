@@ -38,7 +38,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from coadapt.planning import grid as grid_mod
-from coadapt.planning.lattice import Lattice, find_lattice, likelihoods
+from coadapt.planning._progress import progress as _progress
+from coadapt.planning.lattice import Lattice, find_lattice
+from coadapt.planning.lattice_vi import lattice_tables, lattice_value_iteration
 from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
 from coadapt.planning.momdp import MOMDP
 from coadapt.planning.scale import chunked_map, num_chunks, pad_axis0, padded_size, shard_states, state_mesh
@@ -111,105 +113,6 @@ class Solution(NamedTuple):
     def gap(self) -> float:
         """``(upper_bound - lower_bound) / |lower_bound|`` (NaN without a lower bound)."""
         return (self.upper_bound - self.lower_bound) / max(abs(self.lower_bound), 1e-12)
-
-
-def _report(tag, sweep, residual, upper, lower):
-    print(f"[coadapt solve/{tag}] sweep {int(sweep):5d}  residual {float(residual):.3e}  "
-          f"upper {float(upper):.6g}  lower {float(lower):.6g}", file=sys.stderr, flush=True)
-
-
-def _progress(tag, every, i, residual, upper, lower):
-    if every <= 0:
-        return
-    jax.lax.cond(i % every == 0, lambda: jax.debug.callback(partial(_report, tag), i, residual, upper, lower), lambda: None)
-
-
-# --- the lattice solver ----------------------------------------------------------------
-
-
-class _LatticeArrays(NamedTuple):
-    gidx: jax.Array  # int32 [X, A, K, O] successor slab: succ * (D + 1) + class
-    prob: jax.Array  # [X, A or 1, K, O, N] P(k, o | x, b_n, a)
-    reward: jax.Array  # [X, A, N] b_n . R(x, a)
-    shift: jax.Array  # int32 [D + 1, N]
-    fixed: jax.Array  # bool [X, N] terminal or overflow
-    fixed_upper: jax.Array  # [X, N]
-    fixed_lower: jax.Array  # [X, N]
-    upper0: jax.Array  # [X, N]
-    discount: jax.Array  # []
-
-
-def _lattice_backup(arr: _LatticeArrays, v, chunks: int = 1):
-    """``[H, X, N] -> [H, X, A, N]``: Q of each value table (H tables at once), in ``chunks`` blocks of states."""
-    h, x, n = v.shape
-    vs = v[:, :, arr.shift].reshape(h, x * arr.shift.shape[0], n)  # [H, X (D+1), N]
-
-    def block(gidx, prob, reward):
-        nxt = vs[:, gidx]  # [H, Xb, A, K, O, N]
-        return reward[None] + arr.discount * (prob[None] * nxt).sum(axis=(3, 4))  # (fuses better than einsum)
-
-    if chunks == 1:
-        return block(arr.gidx, arr.prob, arr.reward)
-    out = chunked_map(lambda *b: jnp.moveaxis(block(*b), 0, 1), (arr.gidx, arr.prob, arr.reward), chunks)
-    return jnp.moveaxis(out, 1, 0)
-
-
-@partial(jax.jit, static_argnames=("max_sweeps", "progress_every", "chunks"))
-def _lattice_vi(arr: _LatticeArrays, x0, tol, gap_tol, max_sweeps: int, progress_every: int, chunks: int = 1):
-    lo = arr.fixed_lower
-
-    def sweep(carry):
-        v, _, _, i = carry
-        q = _lattice_backup(arr, v, chunks)
-        new = q.max(axis=2)
-        up = jnp.where(arr.fixed, arr.fixed_upper, jnp.minimum(new[0], v[0]))
-        low = jnp.where(arr.fixed, arr.fixed_lower, jnp.maximum(new[1], v[1]))
-        res_u = jnp.abs(up - v[0]).max()
-        res_l = jnp.abs(low - v[1]).max()
-        _progress("lattice", progress_every, i + 1, res_u, up[x0, 0], low[x0, 0])
-        return jnp.stack([up, low]), res_u, res_l, i + 1
-
-    def cond(carry):
-        v, res_u, res_l, i = carry
-        gap = v[0, x0, 0] - v[1, x0, 0]
-        done = ((res_u <= tol) & (res_l <= tol)) | (gap <= gap_tol * jnp.abs(v[1, x0, 0]))
-        return (i < max_sweeps) & ~done
-
-    inf = jnp.asarray(jnp.inf, arr.prob.dtype)
-    v0 = jnp.stack([jnp.where(arr.fixed, arr.fixed_upper, arr.upper0), lo])
-    v, res_u, _, sweeps = jax.lax.while_loop(cond, sweep, (v0, inf, inf, 0))
-    q = _lattice_backup(arr, v[1:], chunks)[0]  # greedy in the certified lower table
-    return v[0], v[1], jnp.moveaxis(q, 1, 2), res_u, sweeps
-
-
-def _lattice_arrays(m: MOMDP, lat: Lattice, v_mdp, sigma_values, dtype, pad_to: int = 0) -> _LatticeArrays:
-    lik = likelihoods(m)  # [X, A, K, O, Y]
-    if np.array_equal(lik, np.broadcast_to(lik[:, :1], lik.shape)):
-        lik = lik[:, :1]  # the branch does not depend on the action (BAM: the human moves at once): store one
-    beliefs = np.asarray(lat.beliefs, np.float64)
-    prob = np.einsum("ny,xakoy->xakon", beliefs, lik)
-    reward = np.einsum("ny,xay->xan", beliefs, np.asarray(m.reward, np.float64))
-    d1 = lat.shift.shape[0]
-    gidx = np.asarray(m.successor)[:, :, :, None] * d1 + np.asarray(lat.classes)
-    terminal = np.asarray(m.terminal)
-    fixed = terminal[:, None] | np.asarray(lat.overflow)[None, :]
-    bound = np.einsum("ny,xy->xn", beliefs, np.asarray(v_mdp, np.float64))
-    # past the cap the robot commits to the best known-y policy sigma_j (j = argmax below)
-    commit = np.einsum("ny,jxy->jxn", beliefs, np.asarray(sigma_values, np.float64))  # [J, X, N]
-    fixed_upper = np.where(terminal[:, None], 0.0, bound)
-    fixed_lower = np.where(terminal[:, None], 0.0, commit.max(axis=0))
-    upper0 = np.where(terminal[:, None], 0.0, bound)
-    if pad_to > len(terminal):  # absorbing padding states of value 0 (for chunks and shards)
-        extra = np.arange(len(terminal), pad_to)
-        gidx = pad_axis0(gidx, pad_to, (extra * d1)[:, None, None, None] * np.ones((1,) + gidx.shape[1:], gidx.dtype))
-        prob, reward = pad_axis0(prob, pad_to, 0.0), pad_axis0(reward, pad_to, 0.0)
-        fixed = pad_axis0(fixed, pad_to, True)
-        fixed_upper, fixed_lower, upper0 = (pad_axis0(t, pad_to, 0.0) for t in (fixed_upper, fixed_lower, upper0))
-    cast = lambda a: jnp.asarray(a, dtype)
-    return _LatticeArrays(
-        jnp.asarray(gidx, jnp.int32), cast(prob), cast(reward), jnp.asarray(lat.shift), jnp.asarray(fixed),
-        cast(fixed_upper), cast(fixed_lower), cast(upper0), cast(m.discount),
-    )
 
 
 # --- the Freudenthal-grid solver ---------------------------------------------------------
@@ -412,12 +315,13 @@ def solve(
         sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies
         sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
         while True:
-            n_chunks = min(num_x, chunks or num_chunks(3 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget))
-            arr = _lattice_arrays(m, lat, mdp.v, sigma_values, dtype, pad_to=padded_size(num_x, n_chunks * ndev))
+            # a block's intermediates: the gathered successor rows of both tables, unfused at worst
+            n_chunks = min(num_x, chunks or num_chunks(2 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget))
+            arr = lattice_tables(m, lat, mdp.v, sigma_values, dtype, num_states=padded_size(num_x + 1, n_chunks * ndev))
             if mesh is not None:
-                arr = shard_states(arr, mesh, {f: 0 for f in ("gidx", "prob", "reward", "fixed", "fixed_upper", "fixed_lower", "upper0")})
-            up, low, q, res, sweeps = _lattice_vi(arr, x0, cast(tol), cast(gap_tol), max_sweeps=max_sweeps, progress_every=every,
-                                                  chunks=n_chunks)
+                arr = shard_states(arr, mesh, {f: 0 for f in arr.per_state_fields})
+            up, low, q, res, sweeps = lattice_value_iteration(arr, x0, cast(tol), cast(gap_tol), max_sweeps=max_sweeps,
+                                                              progress_every=every, chunks=n_chunks)
             ub, lb = float(up[x0, 0]), float(low[x0, 0])
             # the default cap grows while the cap, not the sweeps, holds the gap above gap_tol
             cap_bound = (ub - lb) > gap_tol * abs(lb) and int(sweeps) < max_sweeps
