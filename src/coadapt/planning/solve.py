@@ -28,6 +28,7 @@ N nodes (lattice nodes or grid points ``G``), C successor-belief classes.
 
 from __future__ import annotations
 
+import itertools
 import sys
 import time
 from functools import partial
@@ -174,8 +175,18 @@ def _grid_backup(arr: _GridArrays, v, chunks: int = 1, two_stage: bool = False):
 
     if two_stage:
         def interpolate_block(v_block):  # [Xb, G] -> [C, Xb, G]
-            rows = v_block.T[arr.index]  # [C, G, Y, Xb]
-            return jnp.moveaxis((arr.weight[..., None] * rows).sum(axis=2), 2, 1)
+            vt = v_block.T  # [G, Xb]: a vertex's values over states are a contiguous row
+            num_c, _, num_y = arr.index.shape
+            if num_c * num_y > _UNROLL:
+                rows = vt[arr.index]  # [C, G, Y, Xb]
+                return jnp.moveaxis((arr.weight[..., None] * rows).sum(axis=2), 2, 1)
+            out = []
+            for c in range(num_c):  # unrolled row gathers, as in stage two: about ten times faster on CPU
+                acc = 0.0
+                for j in range(num_y):
+                    acc = acc + arr.weight[c, :, j, None] * jnp.take(vt, arr.index[c, :, j], axis=0, mode="clip")
+                out.append(acc.T)
+            return jnp.stack(out)
 
         if chunks == 1:
             interp = interpolate_block(v)  # [C, X, G]
@@ -185,8 +196,18 @@ def _grid_backup(arr: _GridArrays, v, chunks: int = 1, two_stage: bool = False):
         table = interp.reshape(-1, g)  # [C X, G]
 
         def block(succ, classes, prob, reward):
-            nxt = table[classes * x_all + succ[..., None]]  # [Xb, A, K, O, G]
-            return reward + arr.discount * (prob * nxt).sum(axis=(2, 3))
+            _, a, k, o = classes.shape
+            if a * k * o > _UNROLL:
+                nxt = table[classes * x_all + succ[..., None]]  # [Xb, A, K, O, G]
+                return reward + arr.discount * (prob * nxt).sum(axis=(2, 3))
+            qs = []
+            for ai in range(a):  # unrolled row gathers fuse with the arithmetic (a batched gather does not)
+                acc = 0.0
+                for ki, oi in itertools.product(range(k), range(o)):
+                    rows = jnp.take(table, classes[:, ai, ki, oi] * x_all + succ[:, ai, ki], axis=0, mode="clip")  # [Xb, G]
+                    acc = acc + prob[:, ai, ki, oi] * rows
+                qs.append(reward[:, ai] + arr.discount * acc)
+            return jnp.stack(qs, axis=1)
     else:
         flat_v = v.reshape(-1)
 
@@ -196,6 +217,9 @@ def _grid_backup(arr: _GridArrays, v, chunks: int = 1, two_stage: bool = False):
             return reward + arr.discount * (prob * nxt).sum(axis=(2, 3))
 
     return chunked_map(block, (arr.succ, arr.classes, arr.prob, arr.reward), chunks)
+
+
+_UNROLL = 64  # up to this many (action, branch, observation) triples a sweep's gathers are unrolled
 
 
 @partial(jax.jit, static_argnames=("max_sweeps", "progress_every", "chunks", "two_stage"))
