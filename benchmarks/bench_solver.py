@@ -5,8 +5,11 @@ long-horizon variant (43 angles, start 19, gamma = 0.95 ** (1/3)):
 
 * the whole solve time including compilation (first call in this process) and the
   certified gap it reaches (targets: < 2 s and < 20 s to a 0.1% gap);
-* the time per sweep of the jitted lattice sweep and of a plain NumPy implementation of
-  the same sweep (`numpy_sweep`, the reference kept here), and their ratio (target >= 20x);
+* the time per sweep of the jitted lattice sweep and of two plain NumPy implementations of
+  the same sweep, with the ratios (target >= 20x): `numpy_sweep_shifted`, the reference
+  kept from the solver's first version (shifted copies of the value table, then a row
+  gather), and `numpy_sweep`, which borrows the jitted kernel's slice gathers and is the
+  fastest NumPy form measured (it runs close to copy bandwidth itself on small models);
 * the bytes one sweep must move (read the probability and reward tables and both value
   tables, write both value tables) against the copy bandwidth of a large NumPy copy;
 * the latency of the jitted robot step (belief update, next state, next action).
@@ -51,16 +54,16 @@ def numpy_sweep(v, start, prob, reward, fixed, discount):
     return np.where(fixed[None], v, clamped)
 
 
-def numpy_sweep_indexed(v, succ_node, prob_all, reward, fixed, discount):
-    """The textbook NumPy form of the same backup: a successor index per (state, action, branch, node).
+def numpy_sweep_shifted(v, prob_all, reward, gidx, shift, fixed, discount):
+    """The first NumPy reference (kept from the solver's first version): shifted copies, then a row gather.
 
-    ``succ_node [X, A, B, N]`` flat index of each successor value, ``prob_all [X, A|1, B, N]``.
-    Kept to show what the slice formulation buys NumPy as well.
+    ``shift [D + 1, N]`` the node after a step of each class, ``gidx [X, A, K, O]`` the row
+    ``successor * (D + 1) + class`` of the shifted copies, ``prob_all [X, A|1, K, O, N]``.
     """
     h, x, n = v.shape
-    flat = v.reshape(h, -1)
-    nxt = flat[:, succ_node]  # [2, X, A, B, N]: one scalar gather per element
-    best = (reward[None] + discount * (prob_all[None] * nxt).sum(axis=3)).max(axis=2)
+    vs = v[:, :, shift].reshape(h, x * shift.shape[0], n)  # shifted copies per class
+    nxt = vs[:, gidx]  # [2, X, A, K, O, N]
+    best = (reward[None] + discount * (prob_all[None] * nxt).sum(axis=(3, 4))).max(axis=2)
     clamped = np.stack([np.minimum(best[0], v[0]), np.maximum(best[1], v[1])])
     return np.where(fixed[None], v, clamped)
 
@@ -131,12 +134,18 @@ def sweep_figures(m, cap, sweeps: int = 40):
     np_per_sweep = min(_timed(lambda: numpy_sweep(v, a["start"], a["prob"], a["reward"], a["fixed"], discount)) for _ in range(reps))
     jax_next = np.stack([np.asarray(t) for t in lattice_value_iteration(arr, x0, never, never, max_sweeps=1)[:2]])
     assert np.allclose(nxt, jax_next, rtol=1e-5, atol=1e-5), "the NumPy reference and the jitted sweep disagree"
-    n = v.shape[2]
-    succ_node = a["start"][..., None] + np.arange(n)  # [X, A, B, N]
+    x, num_a, k, o = np.asarray(lat.classes).shape
+    d1 = lat.num_dims + 1
+    gidx = np.asarray(mm.successor)[:, :, :, None] * d1 + np.asarray(lat.classes)
+    pad = np.broadcast_to(np.arange(x, v.shape[1])[:, None, None, None] * d1, (v.shape[1] - x, num_a, k, o))
+    gidx = np.concatenate([gidx, pad])  # the padding states stay put
     prob_all = np.concatenate([a["prob"], 1.0 - a["prob"].sum(axis=2, keepdims=True)], axis=2)
-    idx_per_sweep = min(_timed(lambda: numpy_sweep_indexed(v, succ_node, prob_all, a["reward"], a["fixed"], discount)) for _ in range(reps))
+    prob_all = prob_all.reshape(prob_all.shape[:2] + (k, o, -1))
+    args = (prob_all, a["reward"], gidx, np.asarray(lat.shift), a["fixed"], discount)
+    assert np.allclose(numpy_sweep_shifted(v, *args), nxt, rtol=1e-5, atol=1e-5)
+    first_per_sweep = min(_timed(lambda: numpy_sweep_shifted(v, *args)) for _ in range(reps))
     moved = a["prob"].nbytes + a["reward"].nbytes + a["fixed"].nbytes + 2 * v.nbytes  # read the tables, read/write both value tables
-    return jax_per_sweep, np_per_sweep, idx_per_sweep, moved, a["prob"].shape
+    return jax_per_sweep, np_per_sweep, first_per_sweep, moved, a["prob"].shape
 
 
 def step_latency(m, sol, calls: int = 2000) -> float:
@@ -228,7 +237,7 @@ def main():
         t_jax, t_np, t_idx, moved, shape = sweep_figures(m, sol.nodes.cap)
         print(f"sweep, jitted JAX           {1e3 * t_jax:8.3f} ms")
         print(f"sweep, NumPy reference      {1e3 * t_np:8.3f} ms   ratio {t_np / t_jax:6.1f}x   (same algorithm, slice gathers)")
-        print(f"sweep, NumPy per-node index {1e3 * t_idx:8.3f} ms   ratio {t_idx / t_jax:6.1f}x   (textbook indexing)")
+        print(f"sweep, first NumPy reference{1e3 * t_idx:8.3f} ms   ratio {t_idx / t_jax:6.1f}x   (shifted copies + row gather)")
         print(f"bytes per sweep             {moved / 1e6:8.2f} MB  -> at copy bandwidth {1e3 * moved / bw:.3f} ms "
               f"({moved / t_jax / 1e9:.1f} GB/s achieved, {100 * moved / t_jax / bw:.0f}% of copy)")
         t_jax, t_np, moved, g = grid_sweep_figures(m, 4)
