@@ -181,6 +181,21 @@ def lattice_value_iteration(tables: LatticeTables, x0, tol, gap_tol, max_sweeps:
 
     Returns:
       ``(upper [X, N], lower [X, N], q [X, N, A] greedy in lower, residual of upper, sweeps)``.
+
+    Example (what `coadapt.planning.solve` does for a lattice model, without the cap search):
+      >>> import jax.numpy as jnp
+      >>> from coadapt.tasks import table_carrying
+      >>> from coadapt.planning.builders import bam_momdp
+      >>> from coadapt.planning.lattice import find_lattice
+      >>> from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
+      >>> m = arrays_only(bam_momdp(table_carrying()))
+      >>> known = mdp_values(m)
+      >>> commit = policy_values(m, jnp.argmax(known.q, axis=1).T)  # the known-alpha optimal policies
+      >>> tables = lattice_tables(m, find_lattice(m, cap=16), known.v, commit, jnp.float32)
+      >>> x0, tol, gap = int(m.initial_state), jnp.float32(1e-6), jnp.float32(5e-4)
+      >>> upper, lower, q, residual, sweeps = lattice_value_iteration(tables, x0, tol, gap, max_sweeps=500)
+      >>> bool(lower[x0, 0] <= upper[x0, 0] <= 1.001 * lower[x0, 0]), q.shape[2]  # node 0: the prior
+      (True, 2)
     """
 
     def gap_closed(v):
