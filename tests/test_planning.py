@@ -195,6 +195,7 @@ def test_grid_solver_matches_brute_force_on_tiny_pomdps(seed):
     assert sol.method == "grid"
     assert sol.upper_bound >= lo - 1e-4  # certified upper bound
     assert sol.upper_bound <= hi + 2e-3  # and tight at a fine grid
+    assert lo - 2e-3 <= sol.lower_bound <= hi + 1e-5  # the alpha-vector lower bound of V*: certified, and tight
     pv = evaluate_policy(m, solution_policy(sol, m), KEY, 4000)
     assert pv.ci95[0] <= sol.upper_bound + 1e-4
     assert pv.mean == pytest.approx((lo + hi) / 2, abs=0.05)
@@ -299,7 +300,55 @@ def test_tiger_value_at_uniform_belief():
     sol = solve(m, resolution=100, progress=False, tol=1e-6)
     assert sol.method == "grid"
     assert sol.value == pytest.approx(19.37, abs=0.1)
+    assert sol.lower_bound <= 19.3713 + 1e-3 and sol.lower_bound == pytest.approx(19.37, abs=0.01)
+    assert sol.gap < 1e-3
     assert float(mdp_values(arrays_only(m)).v[0, 0]) == pytest.approx(200.0, abs=1e-3)
+
+
+def tiger_exact_value(discount=0.95, accuracy=0.85, depth=60):
+    """Tiger's optimum at the uniform belief, exactly: after listening the belief depends only on
+    ``n`` = (hear-left) - (hear-right), and opening resets it, so the belief MDP is an MDP on ``n``."""
+    n = np.arange(-depth, depth + 1)
+    left = 1.0 / (1.0 + ((1 - accuracy) / accuracy) ** n)  # P(tiger left | n)
+    hear_left = accuracy * left + (1 - accuracy) * (1 - left)
+    up, down = np.minimum(np.arange(len(n)) + 1, len(n) - 1), np.maximum(np.arange(len(n)) - 1, 0)
+    v = np.zeros(len(n))
+    for _ in range(5000):
+        listen = -1 + discount * (hear_left * v[up] + (1 - hear_left) * v[down])
+        open_best = np.maximum(-100 * left + 10 * (1 - left), 10 * left - 100 * (1 - left)) + discount * v[depth]
+        v_new = np.maximum(listen, open_best)
+        if np.abs(v_new - v).max() < 1e-13:
+            break
+        v = v_new
+    return float(v[depth])
+
+
+def test_tiger_bounds_bracket_the_exact_optimum():
+    exact = tiger_exact_value()
+    assert exact == pytest.approx(19.3713684, abs=1e-6)
+    from pathlib import Path
+
+    from coadapt.planning.formats import read_model
+
+    model = read_model(Path(__file__).parent / "data" / "tiger.pomdp")  # float64 tables, as written
+    sol = solve(model, resolution=200, progress=False, tol=1e-10, dtype=jnp.float64)
+    assert sol.lower_bound - 1e-9 <= exact <= sol.upper_bound + 1e-9
+    assert sol.upper_bound - sol.lower_bound < 1e-4
+
+
+@pytest.mark.parametrize("make", [lambda: tiny_pomdp(1, discount=0.8), lambda: tiny_static_momdp(), lambda: tiger_momdp()])
+def test_alpha_lower_bound_unrolled_and_batched_kernels_agree(make, monkeypatch):
+    from coadapt.planning import alpha
+
+    m = make()
+    fast = solve(m, resolution=6, method="grid", progress=False, tol=1e-6)
+    monkeypatch.setattr(alpha, "_UNROLL", 0)
+    batched = solve(m, resolution=6, method="grid", progress=False, tol=1e-6)
+    assert fast.lower_bound == pytest.approx(batched.lower_bound, abs=1e-5)
+    assert fast.lower_bound <= fast.upper_bound + 1e-5
+    # and the bound improves on committing to the best belief-independent policy at the start
+    commit = solve(m, resolution=6, method="grid", progress=False, tol=1e-6, max_sweeps=1)
+    assert fast.lower_bound >= commit.lower_bound - 1e-6
 
 
 def test_tiger_belief_update_by_hand():

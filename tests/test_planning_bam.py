@@ -126,6 +126,7 @@ def test_default_model_gap_under_a_tenth_of_a_percent(model, solution):
 def test_lattice_and_grid_solvers_agree_within_bounds(model, solution):
     grid = solve(model, resolution=4, method="grid", progress=False, tol=1e-4)
     assert grid.upper_bound >= solution.lower_bound - 1e-4  # both bound the same optimum
+    assert grid.lower_bound <= solution.upper_bound + 1e-4 and grid.lower_bound >= solution.lower_bound - 0.02
     assert grid.upper_bound - solution.upper_bound < 0.1  # a coarse grid is a looser upper bound
     pv = evaluate_on_lattice(model, solution_policy(grid, model), cap=30)  # the grid policy, exactly
     assert pv.ci95[0] <= solution.upper_bound + 1e-4 and pv.ci95[1] <= grid.upper_bound + 1e-4

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -137,6 +138,7 @@ def _solve_report(momdp, args) -> dict:
     return solution, {
         "value_initial_belief": float(solution.value),
         "upper_bound": float(solution.upper_bound),
+        **({} if math.isnan(solution.lower_bound) else {"lower_bound": float(solution.lower_bound)}),  # V* >= this
         "policy_value": {"mean": float(value.mean), "ci95": [float(value.ci95[0]), float(value.ci95[1])]},
         "grid_points": int(solution.upper.shape[-1]),  # belief nodes per observed state
         "sweeps": int(solution.sweeps),
@@ -153,7 +155,8 @@ def _print_report(report: dict, args) -> None:
         print(json.dumps(report))
     else:
         pv = report["policy_value"]
-        print(f"value at the initial belief {report['value_initial_belief']:.6f}  (upper bound {report['upper_bound']:.6f})")
+        lower = f", lower bound {report['lower_bound']:.6f}" if "lower_bound" in report else ""
+        print(f"value at the initial belief {report['value_initial_belief']:.6f}  (upper bound {report['upper_bound']:.6f}{lower})")
         print(f"policy value {pv['mean']:.6f}  95% [{pv['ci95'][0]:.6f}, {pv['ci95'][1]:.6f}]")
         print(f"{report['method']}: {report['states']} observed states x {report['grid_points']} belief nodes, "
               f"{report['sweeps']} sweeps, residual {report['residual']:.2e}, {report['seconds']:.2f} s")

@@ -40,6 +40,7 @@ import numpy as np
 
 from coadapt.planning import grid as grid_mod
 from coadapt.planning._progress import progress as _progress
+from coadapt.planning.alpha import grid_lower_bound, work_per_sweep
 from coadapt.planning.lattice import Lattice, find_lattice
 from coadapt.planning.lattice_vi import lattice_tables, lattice_value_iteration
 from coadapt.planning.mdp import arrays_only, mdp_values, policy_values
@@ -85,8 +86,9 @@ class Solution(NamedTuple):
       value: the value at the initial belief (lattice: the policy's certified value;
         grid: the interpolated grid value).
       upper_bound: certified upper bound of ``V*`` at the initial belief.
-      lower_bound: certified lower bound of the policy's value there (NaN for the grid:
-        use `evaluate_policy`).
+      lower_bound: certified lower bound there: of the policy's value (lattice; so also of
+        ``V*``) or of ``V*`` only (grid, from alpha-vector backups, `coadapt.planning.alpha`;
+        NaN when not computed; the grid policy's own value: `evaluate_policy`).
       residual: last Bellman residual (sup norm of the upper table).
       sweeps: sweeps run.
       seconds: wall time of the whole solve, compilation included.
@@ -112,7 +114,7 @@ class Solution(NamedTuple):
 
     @property
     def gap(self) -> float:
-        """``(upper_bound - lower_bound) / |lower_bound|`` (NaN without a lower bound)."""
+        """``(upper_bound - lower_bound) / |lower_bound|``: how far the bounds leave ``V*`` open (NaN without a lower bound)."""
         return (self.upper_bound - self.lower_bound) / max(abs(self.lower_bound), 1e-12)
 
 
@@ -136,9 +138,15 @@ def belief_grid(m: MOMDP, resolution: int, dtype=jnp.float32, decimals: int = 6)
     prob = mats.sum(axis=-1)  # [X, A, K, O, Y]
     scale = mats.reshape(x, a, k, o, -1).max(axis=-1)
     unit = mats / np.where(scale > 0, scale, 1.0)[..., None, None]
-    flat = np.round(unit.reshape(-1, y * y), decimals)
-    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
-    classes = np.asarray(inverse).reshape(x, a, k, o).astype(np.int32)
+    flat = unit.reshape(-1, y * y)
+    _, inverse = np.unique(np.round(flat, decimals), axis=0, return_inverse=True)
+    inverse = np.asarray(inverse).reshape(-1)
+    classes = inverse.reshape(x, a, k, o).astype(np.int32)
+    # each class's matrix is the mean of its (unrounded) members: the rounding only groups them, and a
+    # rounded matrix would move every successor belief and break the upper bound (by ~1e-4 on tiger)
+    uniq = np.zeros((inverse.max() + 1, y * y))
+    np.add.at(uniq, inverse, flat)
+    uniq /= np.bincount(inverse)[:, None]
     points = grid_mod.grid_points(y, resolution)
     nxt = np.einsum("gy,cyz->cgz", points, uniq.reshape(-1, y, y))  # [C, G, Y']
     tot = nxt.sum(axis=-1, keepdims=True)
@@ -279,6 +287,7 @@ def solve(
     memory_budget: int = 2**30,
     chunks: Optional[int] = None,
     devices=None,
+    lower_bound: bool = True,
 ) -> Solution:
     """Solve a MOMDP's belief MDP by jitted value iteration, with certified bounds.
 
@@ -300,6 +309,9 @@ def solve(
       chunks: force this many blocks (overrides ``memory_budget``).
       devices: shard the tables over these devices along the observed-state axis
         (``"all"`` for every device; ``None``: one device).
+      lower_bound: (grid) also compute a certified lower bound of ``V*`` by point-based
+        alpha-vector backups (`coadapt.planning.alpha`), when one sweep of them fits four
+        memory budgets (else the lower bound is NaN).
 
     Returns:
       A `Solution`.
@@ -312,7 +324,8 @@ def solve(
       ('lattice', True, True)
     """
     opts = dict(method=method, cap=cap, tol=tol, gap_tol=gap_tol, max_sweeps=max_sweeps, dtype=dtype, progress=progress,
-                progress_every=progress_every, max_dims=max_dims, memory_budget=memory_budget, chunks=chunks, devices=devices)
+                progress_every=progress_every, max_dims=max_dims, memory_budget=memory_budget, chunks=chunks, devices=devices,
+                lower_bound=lower_bound)
     if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
         with jax.enable_x64(True):
             return solve(momdp, resolution, **opts)
@@ -335,9 +348,9 @@ def solve(
             raise ValueError("solve(method='lattice'): the MOMDP has no count lattice (moving hidden value or too many likelihood classes)")
     elif method != "grid":
         raise ValueError(f"solve: unknown method {method!r} (expected auto, lattice or grid)")
+    sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies: belief-independent, so executable
+    sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
     if lat is not None:
-        sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies
-        sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
         while True:
             # a block's intermediates: the gathered successor rows of both tables, unfused at worst
             n_chunks = min(num_x, chunks or num_chunks(2 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget))
@@ -374,7 +387,11 @@ def solve(
     v, q, res, sweeps = _grid_vi(arr, x0, w0, i0, cast(tol), max_sweeps=max_sweeps, progress_every=every, chunks=n_chunks,
                                  two_stage=two_stage)
     value = float((w0 * v[x0, i0]).sum())
-    return Solution("grid", v[:num_x], None, q[:num_x], value, value, float("nan"), float(res), int(sweeps),
+    lower = float("nan")
+    if lower_bound and work_per_sweep(m, g, num_c) * 8 <= 4 * memory_budget:
+        # as many sweeps as the upper iteration needed: both converge at the rate gamma
+        lower = grid_lower_bound(m, bgrid, _transition_matrices(m), sigma, max_sweeps=max(int(sweeps), 1)).value
+    return Solution("grid", v[:num_x], None, q[:num_x], value, value, lower, float(res), int(sweeps),
                     time.perf_counter() - start, bgrid)
 
 
