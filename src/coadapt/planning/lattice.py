@@ -76,7 +76,7 @@ def likelihoods(m: MOMDP) -> np.ndarray:
     return np.moveaxis(lik, 3, 4)  # [X, A, K, O, Y]
 
 
-def find_lattice(m: MOMDP, cap: int, max_dims: int = 3, decimals: int = 5) -> Optional[Lattice]:
+def find_lattice(m: MOMDP, cap: int, max_dims: int = 3, decimals: int = 9) -> Optional[Lattice]:
     """Detect the count lattice of ``m``; ``None`` when y moves or there are too many classes.
 
     Args:
@@ -84,7 +84,9 @@ def find_lattice(m: MOMDP, cap: int, max_dims: int = 3, decimals: int = 5) -> Op
       cap: the largest count kept per axis (``N`` in the module docstring).
       max_dims: give up (return ``None``) above this many distinct informative vectors.
       decimals: likelihood vectors equal to this many decimals (after max-normalising)
-        are the same class.
+        are the same class (its vector is the members' mean). Keep it fine: a coarse
+        grouping would merge vectors that differ and put the lattice beliefs, and with
+        them the bounds, off by as much.
 
     Example:
       >>> from coadapt.tasks import table_carrying
