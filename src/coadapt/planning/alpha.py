@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from coadapt.planning.mdp import arrays_only, policy_values
 from coadapt.planning.momdp import MOMDP
 
 
@@ -142,8 +143,6 @@ def grid_lower_bound(m: MOMDP, grid, joint: np.ndarray, policies, tol: float = 1
 
 
 def _grid_lower_bound(m, grid, joint, policies, tol, max_sweeps):
-    from coadapt.planning.mdp import arrays_only, policy_values
-
     f64 = lambda a: jnp.asarray(np.asarray(a, np.float64))
     m = arrays_only(m)._replace(branch_prob=f64(m.branch_prob), observation=f64(m.observation), reward=f64(m.reward),
                                 discount=f64(m.discount), initial_belief=f64(m.initial_belief),
