@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from coadapt.planning import grid as grid_mod
 from coadapt.planning.mdp import arrays_only, policy_values
 from coadapt.planning.momdp import MOMDP
 
@@ -148,10 +149,8 @@ def _grid_lower_bound(m, grid, joint, policies, tol, max_sweeps):
                                 discount=f64(m.discount), initial_belief=f64(m.initial_belief),
                                 hidden_transition=None if m.hidden_transition is None else f64(m.hidden_transition))
     commit = policy_values(m, jnp.asarray(policies), tol=1e-11, max_sweeps=100_000)  # [J, X, Y], from below
-    points, mats = f64(grid.points), f64(grid.matrices)  # mats [C, Y, Y']: b' ∝ b @ mats[c]
-    nxt = jnp.einsum("gy,cyz->cgz", points, mats)
-    tot = nxt.sum(axis=-1, keepdims=True)
-    successor_beliefs = jnp.where(tot > 0, nxt / jnp.where(tot > 0, tot, 1.0), 1.0 / points.shape[1])  # [C, G, Y']
+    points = f64(grid.points)
+    successor_beliefs = jnp.asarray(grid_mod.successor_beliefs(grid.points, grid.matrices))  # [C, G, Y']
     best_j = jnp.argmax(jnp.einsum("jxy,gy->jxg", commit, points), axis=0)  # [X, G] the best policy at each point
     start = jnp.moveaxis(commit, 0, 1)[jnp.arange(m.num_states)[:, None], best_j]  # [X, G, Y]
     start = jnp.where(m.terminal[:, None, None], 0.0, start)

@@ -41,6 +41,13 @@ def _rank_z(z, binom):
     return jnp.sum(binom[c, y - i], axis=-1)
 
 
+def successor_beliefs(points, matrices) -> np.ndarray:
+    """float64 ``[C, G, Y']``: ``b' ∝ b_g @ matrices[c]`` at every grid point (uniform where that is 0)."""
+    nxt = np.einsum("gy,cyz->cgz", np.asarray(points, np.float64), np.asarray(matrices, np.float64))
+    tot = nxt.sum(axis=-1, keepdims=True)
+    return np.where(tot > 0, nxt / np.where(tot > 0, tot, 1.0), 1.0 / nxt.shape[-1])
+
+
 def grid_points(num_hidden: int, resolution: int) -> np.ndarray:
     """float64 ``[G, Y]`` the grid, in the order of `interpolate`'s indices.
 

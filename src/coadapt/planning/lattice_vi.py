@@ -151,7 +151,7 @@ def lattice_q(tables: LatticeTables, v, chunks: int = 1, best_only: bool = False
         return table @ beliefs
 
     def block(start, lik, reward):  # start [Xb, A, B], lik [Xb, A|1, B-1, Y], reward [Xb, A, Y]
-        qs = []
+        qs, best = [], None
         for ai in range(num_a):  # unrolled: each gather fuses with the arithmetic that uses it
             rows = [_slices(flat, base + start[None, :, ai, bi], n) for bi in range(num_b)]  # [H, Xb, N] each
             acc = rows[-1]
@@ -159,8 +159,11 @@ def lattice_q(tables: LatticeTables, v, chunks: int = 1, best_only: bool = False
             for bi in range(num_b - 1):
                 acc = acc + weigh(la[:, bi])[None] * (rows[bi] - rows[-1])
             q = weigh(reward[:, ai])[None] + tables.discount * acc
-            qs.append(q if not best_only or not qs else jnp.maximum(qs.pop(), q))
-        out = qs[0] if best_only else jnp.stack(qs, axis=2)
+            if best_only:
+                best = q if best is None else jnp.maximum(best, q)
+            else:
+                qs.append(q)
+        out = best if best_only else jnp.stack(qs, axis=2)
         return out if chunks == 1 else jnp.moveaxis(out, 1, 0)  # chunked_map wants states leading
 
     out = chunked_map(block, (tables.start, tables.lik, tables.reward), chunks)

@@ -148,9 +148,7 @@ def belief_grid(m: MOMDP, resolution: int, dtype=jnp.float32, decimals: int = 6)
     np.add.at(uniq, inverse, flat)
     uniq /= np.bincount(inverse)[:, None]
     points = grid_mod.grid_points(y, resolution)
-    nxt = np.einsum("gy,cyz->cgz", points, uniq.reshape(-1, y, y))  # [C, G, Y']
-    tot = nxt.sum(axis=-1, keepdims=True)
-    nxt = np.where(tot > 0, nxt / np.where(tot > 0, tot, 1.0), 1.0 / y)
+    nxt = grid_mod.successor_beliefs(points, uniq.reshape(-1, y, y))  # [C, G, Y']
     idx, w = grid_mod.interpolate_many(jnp.asarray(nxt.reshape(-1, y), jnp.float64 if jax.config.jax_enable_x64 else jnp.float32), resolution)
     c, g = nxt.shape[:2]
     return BeliefGrid(
@@ -349,8 +347,8 @@ def solve(
     elif method != "grid":
         raise ValueError(f"solve: unknown method {method!r} (expected auto, lattice or grid)")
     sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies: belief-independent, so executable
-    sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
     if lat is not None:
+        sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
         while True:
             # a block's intermediates: the gathered successor rows of both tables, unfused at worst
             n_chunks = min(num_x, chunks or num_chunks(2 * 2 * num_x * per_x * lat.counts.shape[0] * item // ndev, memory_budget))
