@@ -1,0 +1,63 @@
+"""`coadapt simulate` and `coadapt demo`."""
+
+from __future__ import annotations
+
+import json
+
+from coadapt.cli._common import UsageError, log as _log, task_of as _task
+
+
+def cmd_simulate(args) -> int:
+    import jax
+
+    from coadapt.logs import write_logs
+    from coadapt.models import bam
+    from coadapt.models.population import sample_alpha
+    from coadapt.robots import fixed_robot, follow_robot
+    from coadapt.tasks import simulate
+
+    task = _task(args)
+    try:
+        key_alpha, key_sim = jax.random.split(jax.random.PRNGKey(args.seed))
+        alpha = sample_alpha(args.alpha_dist, args.participants, key_alpha)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    robot = {"fixed": fixed_robot, "follow": follow_robot}[args.robot](task)
+    params = bam.Params.create(alpha, eps=args.eps, preferred_mode=task.preferred_mode)
+    _log(args, f"simulating {args.participants} participants x {args.sessions} sessions ({task.name}, {args.robot} robot, BAM k={args.k})")
+    sessions, _ = simulate(task, robot, bam.human_policy(task, args.k), params, key_sim, args.sessions, args.max_steps)
+    write_logs(sessions, args.out)
+    if args.truth:
+        from coadapt._atomic import atomic_path
+
+        truth = {str(pid): float(a) for pid, a in zip(sessions.participant_ids, alpha)}
+        with atomic_path(args.truth) as tmp, open(tmp, "w") as f:
+            json.dump({"alpha": truth, "eps": args.eps, "k": args.k}, f, indent=1)
+    _log(args, f"wrote {args.out}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from coadapt.studies.demo import run_demo
+
+    return run_demo(out_dir=args.out, seed=args.seed, quiet=args.quiet)
+
+
+def add_parsers(sub, common) -> None:
+    """The ``simulate`` and ``demo`` subcommands."""
+    p = sub.add_parser("simulate", parents=[common], help="write synthetic session logs")
+    p.add_argument("--task", default="table-carrying")
+    p.add_argument("--participants", type=int, required=True)
+    p.add_argument("--sessions", type=int, default=3)
+    p.add_argument("--out", required=True, help="logs file: .csv, .parquet or .jsonl")
+    p.add_argument("--alpha-dist", default="uniform", help="uniform | beta:A,B | fixed:V | choice:V1,V2,...")
+    p.add_argument("--eps", type=float, default=0.05)
+    p.add_argument("--k", type=int, default=3)
+    p.add_argument("--robot", choices=["fixed", "follow"], default="fixed")
+    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--truth", default=None, help="also write the true alpha per participant as JSON")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("demo", parents=[common], help="the main job end to end on built-in data")
+    p.add_argument("--out", default="coadapt-demo", help="folder for the figures")
+    p.set_defaults(func=cmd_demo)
