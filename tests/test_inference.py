@@ -124,7 +124,7 @@ def test_impossible_action_with_eps_zero_names_session_and_step():
 def test_belief_update_equals_grid_posterior_after_every_step(key):
     logs = study(key, jnp.array([0.1, 0.6, 0.95]), eps=0.1)
     feats = bam.features(logs, TASK, 3)
-    grid = jnp.asarray(bm.DEFAULT_GRID)
+    grid = jnp.asarray(bam.DEFAULT_ALPHA_GRID)
     log_prior = jnp.full(5, -jnp.log(5.0))
     eps = 0.1
     mh, mr, ah, mask = (np.asarray(v) for v in (feats.human_mode_action, feats.robot_mode_action, feats.human_action, feats.mask))
@@ -225,7 +225,7 @@ def test_fixed_eps_has_no_eps_in_posterior(key):
     logs = study(key, jnp.array([0.2, 0.8]), sessions=2)
     post = fit(logs, TASK, alpha_prior="grid", eps=0.05, progress=False, chains=2, draws=100)
     assert set(post.posterior.data_vars) == {"alpha"}
-    assert set(np.unique(post.posterior["alpha"].values)) <= set(bm.DEFAULT_GRID)
+    assert set(np.unique(post.posterior["alpha"].values)) <= set(bam.DEFAULT_ALPHA_GRID)
 
 
 def test_vectorised_diagnostics_match_arviz(rng):

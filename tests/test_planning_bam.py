@@ -18,7 +18,7 @@ from coadapt.planning import (
     state_index,
     validate_momdp,
 )
-from coadapt.planning.builders import DEFAULT_ALPHA_GRID
+from coadapt.models.bam import DEFAULT_ALPHA_GRID
 from coadapt.robots import fixed_robot, mutual_robot
 from coadapt.tasks import simulate, table_carrying
 

@@ -37,3 +37,15 @@ def read_logs(paths, task):
         return _read(paths, task)
     except LogError as e:
         raise UsageError(str(e)) from None
+
+
+def alpha_grid(text, option: str = "--alpha-grid") -> tuple:
+    """Parse an alpha grid: increasing, distinct values in [0, 1]; None gives the paper's grid."""
+    if text is None:
+        from coadapt.models.bam import DEFAULT_ALPHA_GRID
+
+        return tuple(DEFAULT_ALPHA_GRID)
+    grid = floats(text, option)
+    if any(not 0.0 <= g <= 1.0 for g in grid) or list(grid) != sorted(set(grid)):
+        raise UsageError(f"{option} {text!r}: increasing values in [0, 1] expected")
+    return grid

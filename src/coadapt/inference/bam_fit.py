@@ -19,7 +19,7 @@ from coadapt.inference import conditional, idata as idata_mod
 from coadapt.inference.runners import Draws, run_nuts, run_svi
 from coadapt.models import bam, bam_model as bm
 
-PRIORS = ("hierarchical", "uniform", "grid")
+PRIORS = bm.ALPHA_PRIORS
 
 
 def fit_bam(sessions, task, *, k: int = 3, preferred_mode=None, **options):
@@ -87,7 +87,7 @@ def fit_features(
     Returns:
       `arviz.InferenceData` in the layout of `coadapt.inference.idata`.
     """
-    alpha_grid = bm.DEFAULT_GRID if alpha_grid is None else tuple(float(v) for v in alpha_grid)
+    alpha_grid = bam.DEFAULT_ALPHA_GRID if alpha_grid is None else tuple(float(v) for v in alpha_grid)
     if alpha_prior not in PRIORS:
         raise ValueError(f"unknown alpha_prior {alpha_prior!r} (expected one of: {', '.join(PRIORS)})")
     if method not in ("nuts", "svi"):

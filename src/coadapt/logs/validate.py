@@ -12,6 +12,7 @@ import numbers
 import re
 from typing import NamedTuple
 
+from coadapt.errors import InputError
 from coadapt.logs import _formats
 
 REQUIRED = ("session", "participant", "step", "state", "robot_action", "human_action")
@@ -25,7 +26,7 @@ _ROUND_MAX = 2**31 - 1
 _BAD = object()  # marks a cell that has a problem
 
 
-class LogError(ValueError):
+class LogError(InputError):
     """Session logs that break the format; raised before any work is done.
 
     Attributes:

@@ -24,6 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+DEFAULT_ALPHA_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+"""The BAM paper's discrete adaptability values: the planner's default grid and the ``grid`` prior's."""
+
 
 def action_probs(alpha, eps, human_mode_action, robot_mode_action, num_actions: int):
     """BAM's distribution over the human's actions.

@@ -46,7 +46,8 @@ from coadapt.models import bam
 CONCENTRATION_LOC = math.log(5.0)
 CONCENTRATION_SCALE = 1.2
 EPS_PRIOR = (1.0, 19.0)
-DEFAULT_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+ALPHA_PRIORS = ("hierarchical", "uniform", "grid")
+"""The priors on alpha_i (SPEC section 3): a Beta population, independent uniforms, the paper's grid."""
 _NEG = -1e30  # stands for log 0 in products with counts (0 * _NEG = 0)
 
 
@@ -311,7 +312,7 @@ def bam_counts(
     layout: ClassLayout,
     alpha_prior: str = "hierarchical",
     eps=None,
-    alpha_grid=DEFAULT_GRID,
+    alpha_grid=bam.DEFAULT_ALPHA_GRID,
     nodes: Nodes | None = None,
     num_participants: int | None = None,
 ):

@@ -22,7 +22,6 @@ import numpy as np
 from coadapt.models import bam
 from coadapt.planning.momdp import MOMDP
 
-DEFAULT_ALPHA_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 class BamStates(NamedTuple):
@@ -167,7 +166,7 @@ def _human_probs(tables, history, world, preferred, alpha, eps, num_h):
     return bam.action_probs(alpha[None, :], eps, amh[:, None], amr[:, None], num_h)
 
 
-def bam_momdp(task, k: int = 3, alpha_grid=DEFAULT_ALPHA_GRID, eps: float = 0.05, prior=None) -> MOMDP:
+def bam_momdp(task, k: int = 3, alpha_grid=bam.DEFAULT_ALPHA_GRID, eps: float = 0.05, prior=None) -> MOMDP:
     """The BAM MOMDP of a task (BAM paper Sec. V): alpha hidden, (world, history) observed.
 
     One step from ``x = (s, h)`` under robot action ``a``: the human acts ``a_h`` with

@@ -35,7 +35,7 @@ def mutual_robot(task, solution=None, momdp=None, *, k: int = 3, alpha_grid=None
       [[0], [10]]
     """
     from coadapt.planning import bam_momdp, solution_policy, solve
-    from coadapt.planning.builders import DEFAULT_ALPHA_GRID
+    from coadapt.models.bam import DEFAULT_ALPHA_GRID
 
     if momdp is None:
         momdp = bam_momdp(task, k=k, alpha_grid=DEFAULT_ALPHA_GRID if alpha_grid is None else alpha_grid, eps=eps, prior=prior)

@@ -63,7 +63,7 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
 
     # 3. plan the MOMDP robot with the fitted population as its prior over alpha
     _say(quiet, "[3/4] planning the MOMDP robot with the fitted population as prior")
-    grid = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+    grid = np.asarray(bam.DEFAULT_ALPHA_GRID)
     prior = prior_from_posterior(idata, grid)
     momdp = bam_momdp(task, k=STUDY["k"], alpha_grid=grid, eps=eps_hat, prior=prior)
     solution = solve(momdp, progress=not quiet)

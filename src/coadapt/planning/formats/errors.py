@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Optional
 
+from coadapt.errors import InputError
 
-class FormatError(ValueError):
+
+class FormatError(InputError):
     """A malformed model file; the message names the file, line or element, and the fault.
 
     Args:
