@@ -7,9 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+from coadapt.errors import ImpossibleObservation
 from scipy.special import betaln
 
-from coadapt.inference import bam_fit, conditional, diagnostics, ess_bulk, fit, rhat, summary
+from coadapt.inference import diagnostics, ess_bulk, fit, rhat, summary
+from coadapt.models import bam_conditional as conditional
 from coadapt.logs import sessions_from_arrays
 from coadapt.models import bam, bam_model as bm
 from coadapt.robots import fixed_robot
@@ -114,7 +117,7 @@ def test_impossible_action_with_eps_zero_names_session_and_step():
     # so make one: with eps = 0 and the grid {0}, following the robot is impossible
     logs = sessions_from_arrays([[4, 4, 4]], [[0, 0, 0]], [[1, 1, 0]], [[True] * 3], [0], TASK)
     feats = bam.features(logs, TASK, 3)
-    with pytest.raises(ValueError, match=r"p0000-s01 step 2"):
+    with pytest.raises(ImpossibleObservation, match=r"p0000-s01 step 2"):
         bm.check_possible(feats, 0.0, logs.session_ids, alpha_values=(0.0,))
 
 
@@ -174,19 +177,24 @@ def test_hierarchical_90_percent_intervals_cover_the_truth(hierarchical_study):
 
 def test_svi_agrees_with_nuts(hierarchical_study):
     logs, _, nuts = hierarchical_study
-    svi = fit(logs, TASK, method="svi", progress=False, seed=3)
+    svi = fit(logs, TASK, method="svi", progress=False, seed=3, draws=1000)
     for name in ("alpha", "alpha_mean", "eps"):
         diff = np.abs(svi.posterior[name].mean(("chain", "draw")).values - nuts.posterior[name].mean(("chain", "draw")).values)
         assert np.max(diff) < 0.05, name
-    assert svi.sample_stats["svi_loss"].dims == ("svi_step",)
+    assert svi.posterior["alpha"].shape == (1, 1000, 60)  # draws means draws
+    assert svi["svi"]["loss"].dims == ("svi_step",) and svi["svi"].sizes["svi_step"] == 3000
+    assert "r_hat" not in summary(svi) and svi.posterior.attrs["converged"] == 1
 
 
-def test_uncollapsed_reference_model_runs(key):
-    logs = study(key, jnp.array([0.2, 0.8, 0.5]))
-    post = fit(logs, TASK, collapse=False, chains=1, draws=50, warmup=50, progress=False, log_likelihood="none")
-    assert post.posterior["alpha"].shape == (1, 50, 3)
-    assert post.posterior.attrs["collapsed"] == 0
-    assert set(post.posterior.data_vars) == {"alpha", "eps", "alpha_mean", "alpha_concentration"}
+def test_collapsed_and_per_step_posteriors_agree_within_mcse(hierarchical_study):
+    """The per-step reference model (explicit alpha_i, one Categorical per step) and the collapsed one."""
+    logs, _, collapsed = hierarchical_study
+    steps = fit(logs, TASK, collapse=False, progress=False, seed=4, step_log_likelihood=False, prior_draws=0)
+    assert steps.posterior.attrs["collapsed"] == 0
+    a, b = summary(collapsed), summary(steps)
+    for name in ["alpha_mean", "alpha_concentration", "eps"] + [f"alpha[{p}]" for p in logs.participant_ids]:
+        se = np.hypot(a.loc[name, "mcse_mean"], b.loc[name, "mcse_mean"])
+        assert abs(a.loc[name, "mean"] - b.loc[name, "mean"]) < 4 * se + 1e-3, (name, a.loc[name, "mean"], b.loc[name, "mean"], se)
 
 
 # --- the InferenceData layout -----------------------------------------------------------------
@@ -206,19 +214,31 @@ def test_layout_and_netcdf_round_trip(tmp_path, small_fit):
     assert back.posterior["alpha"].dims == ("chain", "draw", "participant")
     assert list(back.posterior["participant"].values) == list(logs.participant_ids)
     assert set(back.posterior.data_vars) == {"alpha", "eps", "alpha_mean", "alpha_concentration"}
+    assert set(back.prior.data_vars) == set(back.posterior.data_vars)
     n_steps = int(logs.mask.sum())
-    assert back.log_likelihood["human_action"].shape == (2, 50, n_steps)
-    assert back.log_likelihood["by_participant"].shape == (2, 50, 2)
-    assert back.sample_stats["diverging"].dtype == bool
+    assert list(back.log_likelihood.data_vars) == ["human_action"]
+    assert back.log_likelihood["human_action"].dims == ("chain", "draw", "participant")
+    assert back.log_likelihood_steps["human_action"].shape == (2, 50, n_steps)
+    assert back.log_likelihood_steps["step"].values[0] == f"{logs.session_ids[0]}/0"
+    assert list(back.constant_data["human_action_label"].values) == ["cw", "ccw"]
+    assert back.sample_stats["diverging"].dtype == bool and "energy" in back.sample_stats
     assert back.posterior.attrs["k"] == 3 and np.isnan(back.posterior.attrs["eps_fixed"])
     np.testing.assert_allclose(back.log_likelihood["human_action"].values, post.log_likelihood["human_action"].values)
-    # per-step log-likelihoods sum to the participant's total at the alpha draws
-    total = back.log_likelihood["human_action"].groupby(back.constant_data["step_participant"]).sum().values
-    assert total.shape[-1] == 2
-    with warnings.catch_warnings():  # two participants, 50 draws: Pareto k is high by design here
-        warnings.simplefilter("ignore", UserWarning)
-        loo = az.loo(back, var_name="by_participant")
-    assert np.isfinite(loo.elpd_loo)
+
+
+def test_step_log_likelihoods_sum_to_the_participants_at_the_draws(small_fit):
+    """At each draw, sum_t log p(a_t | alpha_i, eps) over i's steps equals i's counts . log p(alpha_i, eps)."""
+    logs, post = small_fit
+    per_step = post.log_likelihood_steps["human_action"].values  # [C, D, N]
+    owner = post.constant_data["step_participant"].values
+    counts = post.constant_data["class_counts"].values  # [P, C]
+    alpha = post.posterior["alpha"].values
+    eps = post.posterior["eps"].values
+    for p, pid in enumerate(logs.participant_ids):
+        total = per_step[..., owner == pid].sum(-1)
+        lp = np.asarray(bam.class_log_probs(alpha[..., p], eps, 2))  # [C, D, classes]
+        expected = (np.where(counts[p] > 0, counts[p] * lp, 0.0)).sum(-1)
+        np.testing.assert_allclose(total, expected, rtol=1e-4, atol=1e-3)
 
 
 def test_fixed_eps_has_no_eps_in_posterior(key):
@@ -236,10 +256,19 @@ def test_vectorised_diagnostics_match_arviz(rng):
         assert abs(ess_bulk(x)[i] - float(az.ess(x[..., i], method="bulk"))) < 1e-6
 
 
-def test_summary_prints_table(capsys, small_fit):
-    import sys
-
-    table = summary(small_fit[1], file=sys.stdout)
-    out = capsys.readouterr().out
-    assert "r_hat" in out and "ess_bulk" in out and "divergences" in out
+def test_summary_returns_arviz_columns_without_printing(capsys, small_fit):
+    table = summary(small_fit[1])
+    assert capsys.readouterr().out == "" and capsys.readouterr().err == ""
+    assert list(table.columns) == ["mean", "sd", "hdi_3%", "hdi_97%", "mcse_mean", "mcse_sd", "ess_bulk", "ess_tail", "r_hat"]
     assert {"alpha_mean", "alpha_concentration", "eps"} <= set(table.index)
+    assert not any(i.startswith("alpha[all") for i in table.index)
+
+
+def test_summary_matches_arviz(small_fit):
+    post = small_fit[1]
+    ours = summary(post)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        theirs = az.summary(post, round_to="none")
+    for col in ours.columns:
+        np.testing.assert_allclose(ours[col].values, theirs.loc[ours.index, col].values, rtol=0.02, atol=2e-3, err_msg=col)

@@ -1,52 +1,236 @@
-"""`coadapt fit <model>`, `coadapt summary`, `coadapt compare` and `coadapt models`."""
+"""`coadapt fit <model>`, `coadapt models`, `coadapt summary` and `coadapt compare`.
+
+``coadapt fit`` has one subcommand per registered model (`coadapt.models.registry`, entry
+points included); its options are the model's `Option` s beside the shared sampler options.
+"""
 
 from __future__ import annotations
 
-from coadapt.cli._common import UsageError, floats as _floats, log as _log, read_logs as _read_logs, task_of as _task
+import argparse
+import json
+import sys
+import warnings
+
+from coadapt.cli._common import UsageError, log as _log, read_logs as _read_logs, task_of as _task
+
+SHOWN_PARTICIPANTS = 30
 
 
-def cmd_fit_bam(args) -> int:
+def _dashed(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _model_arguments(p, spec) -> None:
+    group = p.add_argument_group(f"{spec.name} options")
+    for opt in spec.options:
+        if not opt.cli:
+            continue
+        parse = opt.parse or (type(opt.default) if opt.default is not None else float)
+        default = ",".join(f"{v:g}" for v in opt.default) if isinstance(opt.default, tuple) else opt.default
+        group.add_argument(_dashed(opt.name), dest=f"opt_{opt.name}", type=_typed(parse, _dashed(opt.name)),
+                           choices=opt.choices, default=None, metavar=None if opt.choices else opt.name.upper(),
+                           help=opt.help + ("" if opt.default is None else f" (default: {default})"))
+
+
+def _typed(parse, flag):
+    def convert(text):
+        try:
+            return parse(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"cannot read {text!r}") from None
+
+    convert.__name__ = flag
+    return convert
+
+
+def _sampler_arguments(p) -> None:
+    g = p.add_argument_group("sampler")
+    g.add_argument("--method", choices=["nuts", "svi"], default="nuts", help="NUTS (MCMC) or SVI (variational)")
+    g.add_argument("--chains", type=int, default=None, help="NUTS chains (default 4)")
+    g.add_argument("--draws", type=int, default=None,
+                   help="posterior draws: per chain for NUTS (default 1000), from the guide for SVI (default 4000)")
+    g.add_argument("--warmup", type=int, default=None, help="NUTS warmup iterations per chain (default 1000)")
+    g.add_argument("--target-accept", type=float, default=None, help="NUTS step-size target (default 0.8)")
+    g.add_argument("--svi-steps", type=int, default=None, help="SVI optimisation steps (default 3000)")
+    g.add_argument("--learning-rate", type=float, default=None, help="SVI peak learning rate (default 0.05)")
+
+
+def cmd_fit(args) -> int:
     from coadapt._atomic import atomic_path
-    from coadapt.inference import fit, summary
+    from coadapt.errors import ConvergenceWarning, InputError
+    from coadapt.inference import fit, settings
+    from coadapt.models import get_model
 
-    task = _task(args)
+    spec = get_model(args.model)
     if not args.out.endswith(".nc"):
         raise UsageError(f"--out {args.out!r}: the posterior is written as netCDF, use a .nc name")
-    if args.alpha_prior not in ("hierarchical", "uniform", "grid"):
-        raise UsageError(f"--alpha-prior {args.alpha_prior!r}: expected hierarchical, uniform or grid")
-    grid = _floats(args.alpha_grid, "--alpha-grid")
-    if args.eps is not None and not 0.0 <= args.eps <= 1.0:
-        raise UsageError(f"--eps {args.eps}: must lie in [0, 1]")
-    sessions = _read_logs(args.logs, task)
-    _log(args, f"read {sessions.num_sessions} sessions of {sessions.num_participants} participants; fitting BAM (k={args.k}, {args.alpha_prior} prior, {args.method})")
+    if args.summary and not args.summary.endswith(".json"):
+        raise UsageError(f"--summary {args.summary!r}: the summary is written as JSON, use a .json name")
+    sampler = dict(chains=args.chains, draws=args.draws, warmup=args.warmup, target_accept_prob=args.target_accept,
+                   svi_steps=args.svi_steps, learning_rate=args.learning_rate)
+    options = {opt.name: getattr(args, f"opt_{opt.name}") for opt in spec.options
+               if opt.cli and getattr(args, f"opt_{opt.name}") is not None}
     try:
-        idata = fit(
-            sessions, task, model="bam", k=args.k, alpha_prior=args.alpha_prior, alpha_grid=grid, eps=args.eps,
-            method=args.method, chains=args.chains, draws=args.draws, warmup=args.warmup, seed=args.seed,
-            progress=not args.quiet,
-        )
-    except ValueError as e:  # e.g. an action of probability zero under eps = 0
-        raise UsageError(str(e)) from None
+        settings(args.method, **sampler)
+        spec.resolve(options)
+    except InputError as e:
+        raise UsageError(str(e).replace("_", "-") if "only option" in str(e) else str(e)) from None
+    task = _task(args)
+    sessions = _read_logs(args.logs, task)
+    _log(args, f"read {sessions.num_sessions} sessions of {sessions.num_participants} participants; "
+               f"fitting {spec.name} by {args.method}" + "".join(f", {k}={v}" for k, v in options.items()))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        idata = fit(sessions, task, model=spec.name, method=args.method, seed=args.seed, progress=not args.quiet,
+                    **sampler, **options)
     with atomic_path(args.out) as tmp:
         idata.to_netcdf(tmp)
-    summary(idata, quiet=args.quiet)
-    _log(args, f"wrote {args.out}")
+    _report(idata, args, caught)
+    _log(args, f"wrote {args.out}" + (f" and {args.summary}" if args.summary else ""))
+    return 0
+
+
+def _report(idata, args, caught=()) -> None:
+    """Print the summary (stdout), write --summary JSON, and warn on stderr (even with --quiet)."""
+    from coadapt.errors import ConvergenceWarning
+    from coadapt.inference import summary, summary_json
+
+    table = summary(idata)
+    report = summary_json(idata, table)
+    if getattr(args, "summary", None):
+        from coadapt._atomic import atomic_path
+
+        with atomic_path(args.summary) as tmp, open(tmp, "w") as f:
+            json.dump(report, f, indent=1)
+    if not getattr(args, "quiet", False) or getattr(args, "print_summary", False):
+        print(format_summary(idata, table, show_all=getattr(args, "all", False)))
+    for w in caught:
+        if issubclass(w.category, ConvergenceWarning):
+            print(f"coadapt: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if not caught and not report["converged"]:
+        print(f"coadapt: warning: the fit did not converge: {'; '.join(report['problems'])}", file=sys.stderr)
+
+
+def format_summary(idata, table, show_all: bool = False) -> str:
+    """The summary table as text: population parameters, then the first participants."""
+    participant_rows = [i for i in table.index if "[" in i]
+    hidden = [] if show_all else participant_rows[SHOWN_PARTICIPANTS:]
+    shown = table.drop(index=hidden)
+    post = idata.posterior
+    method = post.attrs.get("method", "?")
+    lines = [shown.to_string(float_format=lambda v: f"{v:.3f}")]
+    if hidden:
+        rest = table.loc[hidden]
+        note = f"... {len(hidden)} more participant rows not shown"
+        if "r_hat" in rest:
+            note += (f" (among them: worst R-hat {rest['r_hat'].max():.3f} at {rest['r_hat'].idxmax()}, "
+                     f"least bulk ESS {rest['ess_bulk'].min():.0f} at {rest['ess_bulk'].idxmin()})")
+        lines.append(note + "; all rows: --summary FILE.json, or `coadapt summary POST.nc --all`")
+    if method == "nuts":
+        div = int(idata.sample_stats["diverging"].values.sum()) if "sample_stats" in idata.groups() else 0
+        lines.append(f"NUTS: {post.sizes['chain']} chains x {post.sizes['draw']} draws, {div} divergences")
+    elif method == "svi":
+        from coadapt.inference import svi_convergence
+
+        c = svi_convergence(idata["svi"]["loss"].values)
+        lines.append(f"SVI: {idata['svi'].sizes['svi_step']} steps, ELBO {c['elbo']:.2f} "
+                     f"(change over the last tenth {c['elbo_change']:+.3g} +/- {c['elbo_change_se']:.2g}: "
+                     f"{'converged' if c['converged'] else 'NOT converged'}); {post.sizes['draw']} draws from the guide")
+    else:
+        lines.append(f"exact posterior: {post.sizes['chain'] * post.sizes['draw']} independent draws")
+    return "\n".join(lines)
+
+
+def cmd_summary(args) -> int:
+    import arviz as az
+
+    try:
+        idata = az.from_netcdf(args.posterior)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{args.posterior}: cannot read the posterior ({e})") from None
+    if "posterior" not in idata.groups():
+        raise UsageError(f"{args.posterior}: no posterior group")
+    if args.json:
+        from coadapt.inference import summary_json
+
+        print(json.dumps(summary_json(idata)))
+        return 0
+    args.print_summary = True
+    _report(idata, args)
+    return 0
+
+
+def cmd_models(args) -> int:
+    from coadapt.models import get_model, model_names
+
+    for name in model_names():
+        spec = get_model(name)
+        print(f"{name:12s} {spec.description}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from coadapt.cli._common import floats
+    from coadapt.inference import compare_k
+
+    ks = tuple(int(k) for k in floats(args.ks, "--k"))
+    if any(k < 1 for k in ks):
+        raise UsageError(f"--k {args.ks!r}: history lengths >= 1 expected")
+    if args.eps is not None and not 0.0 <= args.eps <= 1.0:
+        raise UsageError(f"--eps {args.eps}: must lie in [0, 1]")
+    task = _task(args)
+    sessions = _read_logs(args.logs, task)
+    _log(args, f"read {sessions.num_sessions} sessions of {sessions.num_participants} participants; comparing BAM "
+               f"k = {', '.join(map(str, ks))}{' and the alpha = 0 null' if not args.no_null else ''} by participant LOO")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        table, _ = compare_k(sessions, task, ks=ks, include_null=not args.no_null, eps=args.eps, seed=args.seed,
+                             progress=not args.quiet, draws=args.draws)
+    for w in caught:
+        print(f"coadapt: warning: {w.message}", file=sys.stderr)
+    if args.json:
+        print(table.to_json(orient="index"))
+    else:
+        print(table.to_string(float_format=lambda v: f"{v:.3f}"))
     return 0
 
 
 def add_parsers(sub, common) -> None:
-    fit_p = sub.add_parser("fit", help="fit a human model to logs")
-    fit_sub = fit_p.add_subparsers(dest="model", required=True)
-    p = fit_sub.add_parser("bam", parents=[common], help="fit the bounded-memory adaptation model")
+    """``fit <model>`` (one per registered model), ``models``, ``summary``, ``compare``."""
+    from coadapt.models import get_model, model_names
+
+    fit_p = sub.add_parser("fit", help="fit a human model to logs (one subcommand per registered model)",
+                           description="Fit a registered human model to session logs. Models: "
+                           + "; ".join(f"{n}: {get_model(n).description}" for n in model_names()))
+    fit_sub = fit_p.add_subparsers(dest="model", required=True, metavar="MODEL")
+    for name in model_names():
+        spec = get_model(name)
+        p = fit_sub.add_parser(name, parents=[common], help=spec.description, description=spec.description)
+        p.add_argument("logs", nargs="+", help="log files or directories (.csv, .parquet, .jsonl)")
+        p.add_argument("--task", default="table-carrying", help="the task the logs are of (default: table-carrying)")
+        p.add_argument("--out", required=True, help="the posterior, netCDF (.nc)")
+        p.add_argument("--summary", default=None, help="also write the summary as JSON (.json)")
+        _sampler_arguments(p)
+        _model_arguments(p, spec)
+        p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("models", parents=[common], help="list the registered human models")
+    p.set_defaults(func=cmd_models)
+
+    p = sub.add_parser("summary", parents=[common], help="print the summary of a saved fit")
+    p.add_argument("posterior", help="a posterior written by `coadapt fit` (.nc)")
+    p.add_argument("--all", action="store_true", help="show every participant's row")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=cmd_summary)
+
+    p = sub.add_parser("compare", parents=[common], help="compare BAM's history lengths k by participant PSIS-LOO")
     p.add_argument("logs", nargs="+", help="log files or directories")
-    p.add_argument("--task", default="table-carrying")
-    p.add_argument("--out", required=True, help="posterior, netCDF (.nc)")
-    p.add_argument("--k", type=int, default=3)
-    p.add_argument("--eps", type=float, default=None, help="fix eps (default: inferred, Beta(1, 19) prior)")
-    p.add_argument("--alpha-prior", default="hierarchical", help="hierarchical | uniform | grid")
-    p.add_argument("--alpha-grid", default="0,0.25,0.5,0.75,1")
-    p.add_argument("--method", choices=["nuts", "svi"], default="nuts")
-    p.add_argument("--chains", type=int, default=4)
-    p.add_argument("--draws", type=int, default=1000)
-    p.add_argument("--warmup", type=int, default=1000)
-    p.set_defaults(func=cmd_fit_bam)
+    p.add_argument("--task", default="table-carrying", help="the task the logs are of")
+    p.add_argument("--k", dest="ks", default="1,2,3", help="history lengths to compare (default: 1,2,3)")
+    p.add_argument("--eps", type=float, default=None, help="fix eps in every model (default: inferred)")
+    p.add_argument("--draws", type=int, default=1000, help="NUTS draws per chain of each fit")
+    p.add_argument("--no-null", action="store_true", help="leave out the non-adaptive null (alpha = 0)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.set_defaults(func=cmd_compare)

@@ -16,7 +16,19 @@ def cmd_simulate(args) -> int:
     from coadapt.robots import fixed_robot, follow_robot
     from coadapt.tasks import simulate
 
+    from coadapt.logs._formats import LOG_SUFFIXES, suffix
+
     task = _task(args)
+    if suffix(args.out) not in LOG_SUFFIXES:
+        raise UsageError(f"--out {args.out!r}: logs are written as {', '.join(LOG_SUFFIXES)} (by extension)")
+    if args.truth and not args.truth.endswith(".json"):
+        raise UsageError(f"--truth {args.truth!r}: the truth is written as JSON, use a .json name")
+    for flag, value, low in (("--participants", args.participants, 1), ("--sessions", args.sessions, 1), ("--k", args.k, 1),
+                             ("--max-steps", args.max_steps if args.max_steps is not None else 1, 1)):
+        if value < low:
+            raise UsageError(f"{flag} {value}: must be at least {low}")
+    if not 0.0 <= args.eps <= 1.0:
+        raise UsageError(f"--eps {args.eps}: must lie in [0, 1]")
     try:
         key_alpha, key_sim = jax.random.split(jax.random.PRNGKey(args.seed))
         alpha = sample_alpha(args.alpha_dist, args.participants, key_alpha)
@@ -46,15 +58,15 @@ def cmd_demo(args) -> int:
 def add_parsers(sub, common) -> None:
     """The ``simulate`` and ``demo`` subcommands."""
     p = sub.add_parser("simulate", parents=[common], help="write synthetic session logs")
-    p.add_argument("--task", default="table-carrying")
-    p.add_argument("--participants", type=int, required=True)
-    p.add_argument("--sessions", type=int, default=3)
+    p.add_argument("--task", default="table-carrying", help="the task (default: table-carrying)")
+    p.add_argument("--participants", type=int, required=True, help="simulated participants")
+    p.add_argument("--sessions", type=int, default=3, help="sessions per participant (default 3)")
     p.add_argument("--out", required=True, help="logs file: .csv, .parquet or .jsonl")
     p.add_argument("--alpha-dist", default="uniform", help="uniform | beta:A,B | fixed:V | choice:V1,V2,...")
-    p.add_argument("--eps", type=float, default=0.05)
-    p.add_argument("--k", type=int, default=3)
-    p.add_argument("--robot", choices=["fixed", "follow"], default="fixed")
-    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--eps", type=float, default=0.05, help="the simulated people's noise eps (default 0.05)")
+    p.add_argument("--k", type=int, default=3, help="the simulated people's BAM history length (default 3)")
+    p.add_argument("--robot", choices=["fixed", "follow"], default="fixed", help="the robot they work with (default: fixed)")
+    p.add_argument("--max-steps", type=int, default=None, help="step limit per session (default: the task's)")
     p.add_argument("--truth", default=None, help="also write the true alpha per participant as JSON")
     p.set_defaults(func=cmd_simulate)
 

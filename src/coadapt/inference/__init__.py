@@ -1,18 +1,15 @@
-"""Inference: fit human models to logs by NUTS or SVI, compare them, calibrate them."""
+"""Inference: one fit pipeline (NUTS or SVI) for every registered model, diagnostics, LOO, SBC."""
 
-from coadapt.inference.bam_fit import fit_bam, fit_features
-from coadapt.inference.conditional import beta_conditional_draws, grid_conditional_draws
-from coadapt.inference.diagnostics import ess_bulk, rhat
 from coadapt.inference.compare import compare_k, null_fit
-from coadapt.inference.fit import fit
-from coadapt.inference.generic import fit_numpyro
+from coadapt.inference.diagnostics import ess_bulk, ess_tail, hdi, mcse_mean, mcse_sd, rhat
+from coadapt.inference.fit import fit, settings
 from coadapt.inference.predictive import posterior_predictive, simulate_predictive
+from coadapt.inference.runners import Draws, chain_method, run_nuts, run_svi, svi_convergence
 from coadapt.inference.sbc import SBCResult, sbc, uniformity
-from coadapt.inference.runners import Draws, chain_method, run_nuts, run_svi
-from coadapt.inference.summary import diagnostics, summary
+from coadapt.inference.summary import convergence, diagnostics, summary, summary_json
 
 __all__ = [
-    "Draws", "SBCResult", "beta_conditional_draws", "chain_method", "compare_k", "diagnostics", "ess_bulk", "fit",
-    "fit_bam", "fit_features", "fit_numpyro", "grid_conditional_draws", "null_fit", "posterior_predictive", "rhat",
-    "run_nuts", "run_svi", "sbc", "simulate_predictive", "summary", "uniformity",
+    "Draws", "SBCResult", "chain_method", "compare_k", "convergence", "diagnostics", "ess_bulk", "ess_tail", "fit",
+    "hdi", "mcse_mean", "mcse_sd", "null_fit", "posterior_predictive", "rhat", "run_nuts", "run_svi", "sbc",
+    "settings", "simulate_predictive", "summary", "summary_json", "svi_convergence", "uniformity",
 ]

@@ -23,15 +23,15 @@ def null_fit(sessions, task, *, k: int = 3, eps: float | None = None, draws: int
     log-likelihood is exact and the same for every draw.
 
     Returns:
-      `arviz.InferenceData` with ``alpha`` (all zero), ``eps`` when inferred, and
-      ``log_likelihood.by_participant``.
+      `arviz.InferenceData` with ``alpha`` (all zero), ``eps`` when inferred, and the
+      participant log-likelihood ``log_likelihood.human_action``.
     """
     feats = bam.features(sessions, task, k=k, preferred_mode=preferred_mode)
     counts = bam.class_counts(feats)  # [P, C]
 
     def ll(e):
         lp = bam.class_log_probs(jnp.zeros(()), e, feats.num_actions)
-        return jnp.sum(jnp.where(counts > 0, counts * jnp.where(jnp.isfinite(lp), lp, bm._NEG), 0.0), axis=-1)
+        return jnp.sum(jnp.where(counts > 0, counts * jnp.where(jnp.isfinite(lp), lp, bm.LOG_ZERO), 0.0), axis=-1)
 
     num_p = feats.num_participants
     posterior = {"alpha": np.zeros((1, draws, num_p))}
@@ -52,8 +52,7 @@ def null_fit(sessions, task, *, k: int = 3, eps: float | None = None, draws: int
     else:
         by_p = np.broadcast_to(np.asarray(ll(jnp.asarray(eps, jnp.float32))), (draws, num_p))
     return idata_mod.build(
-        posterior, participant_ids=sessions.participant_ids,
-        log_likelihood={"by_participant": np.asarray(by_p)[None]},
+        posterior, participant_ids=sessions.participant_ids, log_likelihood=np.asarray(by_p)[None],
         attrs={"model": "bam-null", "k": int(k), "alpha_prior": "zero", "method": "exact",
                "eps_fixed": float("nan") if eps is None else float(eps), "seed": int(seed)},
     )
@@ -63,8 +62,8 @@ def compare_k(sessions, task, ks=(1, 2, 3), include_null: bool = True, null_k: i
     """Compare BAM with history lengths ``ks`` (and the alpha = 0 null) by LOO.
 
     LOO is over participants: each participant's log-likelihood given a population draw
-    with their own alpha integrated out (``log_likelihood.by_participant``), so leaving
-    one out is leaving one person out.
+    with their own alpha integrated out (the ``log_likelihood`` group), so leaving one out
+    is leaving one person out.
 
     Args:
       sessions, task: the logs.
@@ -77,7 +76,8 @@ def compare_k(sessions, task, ks=(1, 2, 3), include_null: bool = True, null_k: i
       ``(table, fits)``: the `arviz.compare` table (ranked by ``elpd_loo``; its
       ``warning`` column flags Pareto k > 0.7) and ``{name: InferenceData}``.
     """
-    fit_options.setdefault("log_likelihood", "participant")
+    fit_options.setdefault("step_log_likelihood", False)
+    fit_options.setdefault("prior_draws", 0)
     fits = {f"k={k}": fit(sessions, task, k=k, **fit_options) for k in ks}
     if include_null:
         fits["null"] = null_fit(sessions, task, k=max(ks) if null_k is None else null_k, eps=fit_options.get("eps"),
@@ -85,5 +85,5 @@ def compare_k(sessions, task, ks=(1, 2, 3), include_null: bool = True, null_k: i
     with warnings.catch_warnings():
         # arviz warns about high Pareto k; the table keeps that in its `warning` column
         warnings.simplefilter("ignore", UserWarning)
-        table = az.compare(fits, ic="loo", var_name="by_participant")
+        table = az.compare(fits, ic="loo")
     return table, fits

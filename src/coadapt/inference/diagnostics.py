@@ -118,3 +118,68 @@ def ess_bulk(x) -> np.ndarray:
     """
     x, shape = _to_vmn(x)
     return _ess(_z_scale(_split(x))).reshape(shape)
+
+
+def ess_mean(x) -> np.ndarray:
+    """Effective sample size for the mean (split chains, no rank normalisation), per trailing element."""
+    x, shape = _to_vmn(x)
+    return _ess(_split(x)).reshape(shape)
+
+
+def ess_tail(x) -> np.ndarray:
+    """Tail effective sample size: the smaller ESS of the 5% and 95% quantile indicators.
+
+    Example:
+      >>> import numpy as np
+      >>> x = np.random.default_rng(0).normal(size=(4, 500))
+      >>> bool(ess_tail(x) > 1000)
+      True
+    """
+    x, shape = _to_vmn(x)
+    flat = x.reshape(x.shape[0], -1)
+    out = []
+    for q in (0.05, 0.95):
+        level = np.quantile(flat, q, axis=1)[:, None, None]
+        out.append(_ess(_split((x <= level).astype(np.float64))))
+    return np.minimum(*out).reshape(shape)
+
+
+def mcse_mean(x) -> np.ndarray:
+    """Monte Carlo standard error of the mean: ``sd / sqrt(ess_mean)``."""
+    xs, shape = _to_vmn(x)
+    sd = xs.reshape(xs.shape[0], -1).std(axis=1, ddof=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (sd / np.sqrt(_ess(_split(xs)))).reshape(shape)
+
+
+def mcse_sd(x) -> np.ndarray:
+    """Monte Carlo standard error of the standard deviation (as `arviz.mcse(method="sd")`)."""
+    xs, shape = _to_vmn(x)
+    flat = xs.reshape(xs.shape[0], -1)
+    sq = (xs - flat.mean(axis=1)[:, None, None]) ** 2
+    ess = _ess(_split(sq))
+    evar = sq.reshape(sq.shape[0], -1).mean(axis=1)
+    varvar = ((sq.reshape(sq.shape[0], -1) ** 2).mean(axis=1) - evar**2) / ess
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.sqrt(varvar / evar / 4).reshape(shape)
+
+
+def hdi(x, prob: float = 0.94) -> np.ndarray:
+    """``[..., 2]`` highest-density interval of ``[chain, draw, ...]`` draws, per trailing element.
+
+    The narrowest interval holding ``floor(prob * n)`` + 1 of the ``n`` sorted draws, as `arviz.hdi`.
+
+    Example:
+      >>> import numpy as np
+      >>> x = np.random.default_rng(0).normal(size=(4, 2500))
+      >>> [round(float(v), 1) for v in hdi(x, 0.95)]
+      [-2.0, 2.0]
+    """
+    x, shape = _to_vmn(x)
+    flat = np.sort(x.reshape(x.shape[0], -1), axis=1)
+    n = flat.shape[1]
+    keep = int(np.floor(prob * n))
+    width = flat[:, keep:] - flat[:, : n - keep]
+    start = np.argmin(width, axis=1)
+    rows = np.arange(flat.shape[0])
+    return np.stack([flat[rows, start], flat[rows, start + keep]], axis=-1).reshape(shape + (2,))

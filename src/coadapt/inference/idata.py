@@ -1,24 +1,29 @@
-"""Build `arviz.InferenceData` in coadapt's layout (SPEC section 5).
+"""Build `arviz.InferenceData` in coadapt's layout (SPEC section 5, as amended by issue 12).
 
-Groups and variables (letters: C chains, D draws, P participants, N logged steps):
+Groups and variables (letters: C chains, D draws, P participants, N logged steps); shown
+for BAM, the same for every registered model with its own names:
 
 * ``posterior``: ``alpha`` (chain, draw, participant); ``eps`` (chain, draw) when
   inferred; ``alpha_mean``, ``alpha_concentration`` (chain, draw) when hierarchical.
   The ``participant`` coordinate holds the participant ids of the logs.
-* ``log_likelihood``: ``human_action`` (chain, draw, step): log p(a_t | alpha_i, eps) of
-  every real logged step, ``step`` running over the (session, step) pairs in log order;
-  ``by_participant`` (chain, draw, participant): log p(all steps of i | population
-  draw) with alpha_i integrated out (for participant-level LOO; `az.loo` needs
-  ``var_name``).
-* ``observed_data``: ``human_action`` (step).
-* ``constant_data``: ``step_session``, ``step_participant`` (step, str), ``step_t``
-  (step, int) locate each step; ``class_counts`` (participant, step_class).
-* ``sample_stats``: NUTS: ``diverging``, ``lp``, ``acceptance_rate``, ``n_steps``,
-  ``tree_depth``, ``step_size`` (chain, draw); SVI: ``svi_loss`` (svi_step), the loss trace.
-* ``attrs`` (every group): ``model``, ``k``, ``alpha_prior``, ``method``, ``collapsed``
-  (0/1), ``eps_fixed`` (NaN when inferred), ``alpha_grid`` (floats), ``seed``,
-  ``log_likelihood`` (which variables were stored). Only numbers and strings, so that
-  `to_netcdf` / `from_netcdf` round-trip.
+* ``prior``: the same variables drawn from the prior (for ``az.plot_dist_comparison``).
+* ``log_likelihood``: one variable, named after the observation (``human_action``), with
+  dims (chain, draw, participant): log p(participant i's data | population draw), the
+  participant's own parameters integrated out (`coadapt.models.registry`'s contract). It
+  is the unit `az.loo` and `az.compare` leave out: one person.
+* ``log_likelihood_steps``: ``human_action`` (chain, draw, step), log p(a_t | alpha_i, eps)
+  of every logged step at each draw's own alpha_i (for step-level checks; LOO over steps
+  is not leave-one-person-out). ``step`` coordinate: ``"<session>/<t>"``.
+* ``observed_data``: ``human_action`` (step), integer codes; ``constant_data``:
+  ``human_action_label`` (human_action_code) maps codes to the task's labels;
+  ``step_session``, ``step_participant``, ``step_t`` locate each step; ``class_counts``.
+* ``sample_stats``: NUTS: ``diverging``, ``lp``, ``energy``, ``acceptance_rate``,
+  ``n_steps``, ``tree_depth``, ``step_size`` (chain, draw).
+* ``svi`` (SVI fits only): ``loss`` (svi_step), the negative ELBO per optimisation step.
+* ``attrs`` (every group): ``model``, ``method``, ``seed``, ``draws_meaning``, the model's
+  settings (BAM: ``k``, ``alpha_prior``, ``eps_fixed`` (NaN when inferred),
+  ``alpha_grid``, ...), and the diagnostics' ``converged`` flag (0/1). Only numbers,
+  strings and numeric arrays, so that `to_netcdf` / `from_netcdf` round-trip.
 """
 
 from __future__ import annotations
@@ -42,38 +47,74 @@ def clean_attrs(attrs: dict) -> dict:
     return out
 
 
-def build(posterior: dict, *, participant_ids, sample_stats: dict | None = None, losses=None,
-          log_likelihood: dict | None = None, observed: dict | None = None, constant: dict | None = None,
-          attrs: dict | None = None, extra_dims: dict | None = None) -> az.InferenceData:
-    """Assemble the groups above from dicts of numpy arrays (``[chain, draw, ...]``).
+def _sampled(data: dict, coords: dict, dims: dict, attrs: dict):
+    if not data:
+        return None
+    return az.dict_to_dataset({k: np.asarray(v) for k, v in data.items()}, coords=coords, dims=dims, attrs=attrs)
+
+
+def _plain(data: dict, coords: dict, dims: dict, attrs: dict):
+    if not data:
+        return None
+    variables = {}
+    for name, value in data.items():
+        value = np.asarray(value)
+        var_dims = dims.get(name) or [f"{name}_dim_{i}" for i in range(value.ndim)]
+        variables[name] = (tuple(var_dims), value)
+    used = {d for v in variables.values() for d in v[0]}
+    return xr.Dataset(variables, coords={d: coords[d] for d in used if d in coords}, attrs=attrs)
+
+
+def build(posterior: dict, *, participant_ids, participant_sites=("alpha",), obs_name: str = "human_action",
+          prior: dict | None = None, sample_stats: dict | None = None, log_likelihood=None, log_likelihood_steps=None,
+          observed: dict | None = None, constant: dict | None = None, coords: dict | None = None, dims: dict | None = None,
+          losses=None, attrs: dict | None = None) -> az.InferenceData:
+    """Assemble the groups above from numpy arrays (``[chain, draw, ...]`` where sampled).
+
+    Args:
+      posterior: variable -> ``[C, D, ...]``; prior: variable -> ``[1, D', ...]``.
+      participant_ids: ``[P]`` the ``participant`` coordinate.
+      participant_sites: posterior variables whose last axis is the participant.
+      obs_name: the observation's name (the variable in the log-likelihood groups).
+      log_likelihood: ``[C, D, P]``; log_likelihood_steps: ``[C, D, N]``.
+      observed, constant: plain variables (dims from ``dims``).
+      coords, dims: extra coordinates and dims by variable name (for observed/constant).
+      losses: the SVI loss trace.
+      attrs: attributes stored on every group.
 
     Example:
       >>> import numpy as np
-      >>> idata = build({"alpha": np.zeros((2, 3, 4))}, participant_ids=np.array(["a", "b", "c", "d"]))
-      >>> idata.posterior["alpha"].dims
-      ('chain', 'draw', 'participant')
+      >>> idata = build({"alpha": np.zeros((2, 3, 4))}, participant_ids=np.array(["a", "b", "c", "d"]),
+      ...               log_likelihood=np.zeros((2, 3, 4)))
+      >>> idata.posterior["alpha"].dims, idata.log_likelihood["human_action"].dims
+      (('chain', 'draw', 'participant'), ('chain', 'draw', 'participant'))
     """
-    dims = {"alpha": ["participant"], "by_participant": ["participant"], "human_action": ["step"],
-            "step_session": ["step"], "step_participant": ["step"], "step_t": ["step"],
-            "class_counts": ["participant", "step_class"]}
-    dims.update(extra_dims or {})
-    coords = {"participant": np.asarray(participant_ids).astype(str)}
-    groups = {"posterior": posterior}
+    attrs = clean_attrs(attrs or {})
+    coords = {"participant": np.asarray(participant_ids).astype(str), **(coords or {})}
+    dims = dict(dims or {})
+    site_dims = {name: ["participant"] for name in participant_sites}
+    groups = {}
+    groups["posterior"] = _sampled(posterior, coords, site_dims, attrs)
+    if prior:
+        groups["prior"] = _sampled(prior, coords, site_dims, attrs)
     if sample_stats:
-        groups["sample_stats"] = sample_stats
-    if log_likelihood:
-        groups["log_likelihood"] = log_likelihood
+        groups["sample_stats"] = _sampled(sample_stats, coords, {}, attrs)
+    if log_likelihood is not None:
+        groups["log_likelihood"] = _sampled({obs_name: log_likelihood}, coords, {obs_name: ["participant"]}, attrs)
     if observed:
-        groups["observed_data"] = observed
+        groups["observed_data"] = _plain(observed, coords, dims, attrs)
     if constant:
-        groups["constant_data"] = constant
-    idata = az.from_dict(**groups, coords=coords, dims=dims)
+        groups["constant_data"] = _plain(constant, coords, dims, attrs)
+    idata = az.InferenceData(**{k: v for k, v in groups.items() if v is not None})
+    if log_likelihood_steps is not None:
+        idata.add_groups(log_likelihood_steps=_sampled({obs_name: log_likelihood_steps}, coords, {obs_name: ["step"]}, attrs))
     if losses is not None and len(losses):
-        loss = xr.Dataset({"svi_loss": (("svi_step",), np.asarray(losses, np.float64))}, attrs=clean_attrs(attrs or {}))
-        if "sample_stats" in idata.groups():
-            idata.sample_stats["svi_loss"] = loss["svi_loss"]
-        else:
-            idata.add_groups(sample_stats=loss)
-    for group in idata.groups():
-        idata[group].attrs.update(clean_attrs(attrs or {}))
+        idata.add_groups(svi=xr.Dataset({"loss": (("svi_step",), np.asarray(losses, np.float64))}, attrs=attrs))
     return idata
+
+
+def set_attrs(idata, **attrs) -> None:
+    """Set attributes on every group of ``idata``."""
+    clean = clean_attrs(attrs)
+    for group in idata.groups():
+        idata[group].attrs.update(clean)

@@ -19,9 +19,9 @@ from numpyro.infer.util import constrain_fn, potential_energy, transform_fn
 from numpyro.infer.util import get_transforms
 from scipy import stats
 
-from coadapt.inference.conditional import beta_conditional_draws
+from coadapt.models.bam_conditional import beta_conditional_draws
 from coadapt.models import bam, bam_model as bm
-from coadapt.robots import fixed_robot
+from coadapt.robots import fixed_robot  # TODO tasks
 from coadapt.tasks.simulate import simulate
 
 

@@ -1,85 +1,166 @@
-"""Convergence diagnostics and a printed summary table of a fit."""
+"""Summaries and convergence checks of a fit, with `arviz.summary`'s columns.
+
+`summary` returns a table (it prints nothing); `convergence` says whether the draws can be
+trusted and names the worst parameters; `fit` warns with `coadapt.errors.ConvergenceWarning`
+when they cannot. Everything is vectorised over parameters (arviz loops over them in
+Python: ~30 s for 10,000 participants' alphas).
+"""
 
 from __future__ import annotations
-
-import sys
 
 import numpy as np
 import pandas as pd
 
-from coadapt.inference.diagnostics import ess_bulk, rhat
+from coadapt.inference import diagnostics as dg
 
-_SCALARS = ("alpha_mean", "alpha_concentration", "eps")
+RHAT_MAX = 1.01
+ESS_MIN = 400
 
 
-def diagnostics(idata) -> dict:
-    """R-hat max, bulk-ESS min per posterior variable, and the number of divergences.
-
-    Returns:
-      ``{"rhat_max": {var: float}, "ess_bulk_min": {var: float}, "divergences": int,
-      "draws": int}``. R-hat needs at least two chains (NaN otherwise).
-    """
-    out = {"rhat_max": {}, "ess_bulk_min": {}, "divergences": 0}
+def _rows(idata, var_names=None):
+    """``(row labels, [chain, draw, R] draws)`` of every posterior element."""
     post = idata.posterior
-    for name, var in post.data_vars.items():
+    labels, blocks = [], []
+    for name in var_names or list(post.data_vars):
+        var = post[name]
         x = np.asarray(var.values, np.float64)
-        const = np.ptp(x.reshape(x.shape[0] * x.shape[1], -1), axis=0) == 0
-        r = rhat(x) if x.shape[0] > 1 else np.full(x.shape[2:], np.nan)
-        e = ess_bulk(x)
-        r, e = np.where(const.reshape(x.shape[2:]), 1.0, r), np.where(const.reshape(x.shape[2:]), x.shape[0] * x.shape[1], e)
-        out["rhat_max"][name] = float(np.max(r)) if np.size(r) and x.shape[0] > 1 else float("nan")
-        out["ess_bulk_min"][name] = float(np.min(e))
-    if "sample_stats" in idata.groups() and "diverging" in idata.sample_stats:
-        out["divergences"] = int(idata.sample_stats["diverging"].values.sum())
-    out["draws"] = int(post.sizes["chain"] * post.sizes["draw"])
-    return out
+        extra = var.dims[2:]
+        if not extra:
+            labels.append(name)
+            blocks.append(x.reshape(x.shape[:2] + (1,)))
+            continue
+        grids = np.meshgrid(*[np.asarray(var[d].values).astype(str) for d in extra], indexing="ij")
+        labels += [f"{name}[{','.join(parts)}]" for parts in zip(*[g.ravel() for g in grids])]
+        blocks.append(x.reshape(x.shape[:2] + (-1,)))
+    return labels, np.concatenate(blocks, axis=-1) if blocks else np.zeros(post["chain"].shape + (0,))
 
 
-def summary(idata, *, max_participants: int = 30, file=sys.stderr, quiet: bool = False) -> pd.DataFrame:
-    """Table of posterior mean, sd, 90% interval, R-hat and bulk ESS; printed unless ``quiet``.
+def is_mcmc(idata) -> bool:
+    """True when the draws are Markov chains (R-hat and ESS mean something)."""
+    return idata.posterior.attrs.get("method", "nuts") not in ("svi", "exact")
 
-    Population parameters get one row each, then one row per participant's ``alpha``
-    (the first ``max_participants``, then one ``alpha[all]`` row with the worst R-hat and
-    ESS over all participants). The divergence count is printed below the table.
+
+def summary(idata, *, var_names=None, hdi_prob: float = 0.94) -> pd.DataFrame:
+    """Mean, sd, HDI, MCSE, bulk and tail ESS and R-hat of every posterior element.
+
+    Rows are named as in `arviz.summary`: ``eps``, ``alpha[p0001]`` (the coordinate labels
+    of every non-sample dimension). Columns: ``mean, sd, hdi_3%, hdi_97%, mcse_mean,
+    mcse_sd, ess_bulk, ess_tail, r_hat``; for SVI and exact fits only the first four
+    (independent draws from an approximation: MCMC diagnostics do not apply).
 
     Example:
       >>> import numpy as np
       >>> from coadapt.inference.idata import build
       >>> idata = build({"alpha": np.random.default_rng(0).uniform(size=(2, 100, 3))},
       ...               participant_ids=np.array(["a", "b", "c"]))
-      >>> list(summary(idata, quiet=True).index)
-      ['alpha[a]', 'alpha[b]', 'alpha[c]', 'alpha[all]']
+      >>> table = summary(idata)
+      >>> list(table.index), list(table.columns)[:4]
+      (['alpha[a]', 'alpha[b]', 'alpha[c]'], ['mean', 'sd', 'hdi_3%', 'hdi_97%'])
     """
-    post = idata.posterior
-    rows = {}
+    labels, x = _rows(idata, var_names)
+    lo, hi = f"hdi_{100 * (1 - hdi_prob) / 2:g}%", f"hdi_{100 * (1 + hdi_prob) / 2:g}%"
+    flat = x.reshape(-1, x.shape[-1])
+    interval = dg.hdi(x, hdi_prob)
+    table = {"mean": flat.mean(0), "sd": flat.std(0, ddof=1), lo: interval[:, 0], hi: interval[:, 1]}
+    if is_mcmc(idata):
+        const = np.ptp(flat, axis=0) == 0  # fixed values: perfectly mixed, not NaN
+        with np.errstate(divide="ignore", invalid="ignore"):
+            table["mcse_mean"] = np.where(const, 0.0, dg.mcse_mean(x))
+            table["mcse_sd"] = np.where(const, 0.0, dg.mcse_sd(x))
+            table["ess_bulk"] = np.where(const, flat.shape[0], dg.ess_bulk(x))
+            table["ess_tail"] = np.where(const, flat.shape[0], dg.ess_tail(x))
+            table["r_hat"] = np.where(const, 1.0, dg.rhat(x)) if x.shape[0] > 1 else np.full(len(labels), np.nan)
+    return pd.DataFrame(table, index=labels)
 
-    def row(x):
-        r = rhat(x) if x.shape[0] > 1 else np.full(x.shape[2:], np.nan)
-        flat = x.reshape(x.shape[0] * x.shape[1], -1)
-        return {
-            "mean": flat.mean(0), "sd": flat.std(0), "q5": np.quantile(flat, 0.05, axis=0),
-            "q95": np.quantile(flat, 0.95, axis=0), "r_hat": np.reshape(r, -1), "ess_bulk": np.reshape(ess_bulk(x), -1),
-        }
 
-    for name in _SCALARS:
-        if name in post:
-            stats = row(np.asarray(post[name].values, np.float64))
-            rows[name] = {k: float(v[0]) for k, v in stats.items()}
-    if "alpha" in post:
-        alpha = np.asarray(post["alpha"].values, np.float64)
-        ids = post["participant"].values
-        stats = row(alpha)
-        for i in range(min(len(ids), max_participants)):
-            rows[f"alpha[{ids[i]}]"] = {k: float(v[i]) for k, v in stats.items()}
-        rows["alpha[all]"] = {"mean": float(stats["mean"].mean()), "sd": float(stats["sd"].mean()),
-                              "q5": float(stats["q5"].min()), "q95": float(stats["q95"].max()),
-                              "r_hat": float(np.nanmax(stats["r_hat"])) if alpha.shape[0] > 1 else float("nan"),
-                              "ess_bulk": float(stats["ess_bulk"].min())}
-    table = pd.DataFrame.from_dict(rows, orient="index")
-    if not quiet:
-        divergences = int(idata.sample_stats["diverging"].values.sum()) if "sample_stats" in idata.groups() and "diverging" in idata.sample_stats else 0
-        method = idata.posterior.attrs.get("method", "?")
-        print(table.to_string(float_format=lambda v: f"{v:.3f}"), file=file)
-        print(f"method {method}: {post.sizes['chain']} chains x {post.sizes['draw']} draws, "
-              f"{divergences} divergences; alpha[all] = worst R-hat / least ESS over all participants", file=file)
-    return table
+def convergence(idata, table: pd.DataFrame | None = None, *, rhat_max: float = RHAT_MAX, ess_min: float = ESS_MIN) -> dict:
+    """Can the draws be trusted? The checks PyMC and ArviZ users expect, with the worst offenders.
+
+    MCMC: every R-hat at most ``rhat_max`` (needs two chains or more), bulk and tail ESS at
+    least ``ess_min``, no divergences. SVI: the ELBO stopped moving (`runners.svi_convergence`).
+
+    Returns:
+      ``{"converged": bool, "problems": [str, ...], "divergences": int, "rhat_max": float,
+      "ess_bulk_min": float, "ess_tail_min": float}`` (SVI: ``elbo`` and ``elbo_change``
+      instead of the MCMC numbers).
+    """
+    method = idata.posterior.attrs.get("method", "nuts")
+    if method == "exact":
+        return {"converged": True, "problems": [], "method": method}
+    if method == "svi":
+        from coadapt.inference.runners import svi_convergence
+
+        losses = idata["svi"]["loss"].values if "svi" in idata.groups() else np.zeros(0)
+        out = svi_convergence(losses) if len(losses) >= 4 else {"converged": False}
+        problems = [] if out["converged"] else [
+            f"the ELBO was still changing at the end of SVI ({out.get('elbo_change', float('nan')):+.3g} over the last "
+            f"tenth of the steps, standard error {out.get('elbo_change_se', float('nan')):.2g}): run more --svi-steps"]
+        return {**out, "problems": problems, "method": method}
+    table = summary(idata) if table is None else table
+    problems = []
+    divergences = 0
+    if "sample_stats" in idata.groups() and "diverging" in idata.sample_stats:
+        divergences = int(idata.sample_stats["diverging"].values.sum())
+    if divergences:
+        problems.append(f"{divergences} divergent transitions")
+    chains = idata.posterior.sizes["chain"]
+
+    def worst(column, ascending, bad):
+        values = table[column]
+        hits = values[bad(values)].sort_values(ascending=ascending)
+        if len(hits):
+            names = ", ".join(f"{name} ({v:.3g})" for name, v in hits.head(3).items())
+            more = f" and {len(hits) - 3} more" if len(hits) > 3 else ""
+            return f"{len(hits)} parameters with {column} {'>' if not ascending else '<'} " \
+                   f"{rhat_max if column == 'r_hat' else ess_min}: {names}{more}"
+        return None
+
+    if chains < 2:
+        problems.append("R-hat needs at least two chains")
+    else:
+        problems.append(worst("r_hat", False, lambda v: ~(v <= rhat_max)))
+    problems.append(worst("ess_bulk", True, lambda v: ~(v >= ess_min)))
+    problems.append(worst("ess_tail", True, lambda v: ~(v >= ess_min)))
+    problems = [p for p in problems if p]
+    return {"converged": not problems, "problems": problems, "method": method, "divergences": divergences,
+            "rhat_max": float(np.nanmax(table["r_hat"])) if chains > 1 and len(table) else float("nan"),
+            "ess_bulk_min": float(np.nanmin(table["ess_bulk"])) if len(table) else float("nan"),
+            "ess_tail_min": float(np.nanmin(table["ess_tail"])) if len(table) else float("nan")}
+
+
+def diagnostics(idata) -> dict:
+    """R-hat max, bulk and tail ESS min per posterior variable, and the number of divergences.
+
+    Returns:
+      ``{"rhat_max": {var: float}, "ess_bulk_min": {var: float}, "ess_tail_min": {var: float},
+      "divergences": int, "draws": int}``.
+    """
+    table = summary(idata)
+    out = {"rhat_max": {}, "ess_bulk_min": {}, "ess_tail_min": {}, "divergences": 0}
+    for name in idata.posterior.data_vars:
+        rows = table.loc[[i for i in table.index if i == name or i.startswith(name + "[")]]
+        out["rhat_max"][name] = float(rows["r_hat"].max()) if "r_hat" in rows else float("nan")
+        out["ess_bulk_min"][name] = float(rows["ess_bulk"].min()) if "ess_bulk" in rows else float("nan")
+        out["ess_tail_min"][name] = float(rows["ess_tail"].min()) if "ess_tail" in rows else float("nan")
+    if "sample_stats" in idata.groups() and "diverging" in idata.sample_stats:
+        out["divergences"] = int(idata.sample_stats["diverging"].values.sum())
+    out["draws"] = int(idata.posterior.sizes["chain"] * idata.posterior.sizes["draw"])
+    return out
+
+
+def summary_json(idata, table: pd.DataFrame | None = None) -> dict:
+    """The summary as a JSON-ready dict: per parameter its statistics, and the convergence report."""
+    table = summary(idata) if table is None else table
+    report = convergence(idata, table)
+
+    def num(v):
+        return None if not np.isfinite(v) else float(v)
+
+    return {
+        "model": idata.posterior.attrs.get("model"),
+        "method": idata.posterior.attrs.get("method"),
+        "chains": int(idata.posterior.sizes["chain"]),
+        "draws": int(idata.posterior.sizes["draw"]),
+        "parameters": {name: {col: num(v) for col, v in row.items()} for name, row in table.iterrows()},
+        **{k: v for k, v in report.items()},
+    }

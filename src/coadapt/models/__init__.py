@@ -1,6 +1,9 @@
-"""Human models: each a pure `action_probs`, features from logs, and numpyro models."""
+"""Human models: each a pure `action_probs`, features from logs, a numpyro model, registered by name."""
 
-from coadapt.models import bam, bam_model
-from coadapt.models.registry import HumanModel, get_model, model_names, register_model
+from coadapt.models import bam, bam_conditional, bam_hooks, bam_model
+from coadapt.models.registry import HumanModel, Option, get_model, model_names, register_model
 
-__all__ = ["HumanModel", "bam", "bam_model", "get_model", "model_names", "register_model"]
+register_model(bam_hooks.BAM, overwrite=True)
+
+__all__ = ["HumanModel", "Option", "bam", "bam_conditional", "bam_hooks", "bam_model", "get_model", "model_names",
+           "register_model"]

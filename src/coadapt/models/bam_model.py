@@ -19,7 +19,7 @@ and on ``alpha_i`` only through a 1-D function. Three reductions follow:
    multiplicity, so the cost stops growing with P.
 
 ``alpha_i`` draws are then taken exactly from ``p(alpha_i | n_i, hyper draw)`` (see
-`coadapt.inference.conditional`): Rao-Blackwellised, collapsed sampling.
+`coadapt.models.bam_conditional`): Rao-Blackwellised, collapsed sampling.
 
 Letters: P participants, U unique count rows, G merged classes (Ga alpha-dependent,
 Gi alpha-independent), Q quadrature nodes, Y grid values, S sessions, T steps.
@@ -41,6 +41,7 @@ import numpyro
 import numpyro.distributions as dist
 from jax.scipy.special import betaln, logsumexp
 
+from coadapt.errors import ImpossibleObservation
 from coadapt.models import bam
 
 CONCENTRATION_LOC = math.log(5.0)
@@ -48,7 +49,8 @@ CONCENTRATION_SCALE = 1.2
 EPS_PRIOR = (1.0, 19.0)
 ALPHA_PRIORS = ("hierarchical", "uniform", "grid")
 """The priors on alpha_i (SPEC section 3): a Beta population, independent uniforms, the paper's grid."""
-_NEG = -1e30  # stands for log 0 in products with counts (0 * _NEG = 0)
+LOG_ZERO = -1e30
+"""Stands for log 0 in products with counts (0 * LOG_ZERO = 0, where 0 * -inf is NaN)."""
 
 
 # --- merged step classes ----------------------------------------------------------------
@@ -136,13 +138,15 @@ def merge_counts(counts, layout: ClassLayout):
     return merged[..., : len(layout.dep)], merged[..., len(layout.dep) :]
 
 
-def count_data(counts, layout: ClassLayout, unique: bool = True) -> CountData:
+def count_data(counts, layout: ClassLayout, unique: bool = True, pad: bool = False) -> CountData:
     """Reduce ``[P, C]`` class counts to `CountData` (on the host, once).
 
     Args:
       counts: ``[P, C]`` from `bam.class_counts`.
       layout: from `class_layout`.
       unique: group identical rows (False keeps one row per participant, for vmapped fits).
+      pad: pad the unique rows with empty rows of multiplicity 0 to the next power of two,
+        so that studies of the same size share compiled samplers.
 
     Example:
       >>> import numpy as np
@@ -157,6 +161,10 @@ def count_data(counts, layout: ClassLayout, unique: bool = True) -> CountData:
         rows, inverse, mult = np.unique(dep, axis=0, return_inverse=True, return_counts=True)
     else:
         rows, inverse, mult = dep, np.arange(dep.shape[0]), np.ones(dep.shape[0])
+    if pad:
+        extra = 2 ** math.ceil(math.log2(max(1, rows.shape[0]))) - rows.shape[0]
+        rows = np.concatenate([rows, np.zeros((extra, rows.shape[1]), rows.dtype)])
+        mult = np.concatenate([mult, np.zeros(extra)])
     return CountData(
         rows=jnp.asarray(rows, jnp.float32),
         multiplicity=jnp.asarray(mult, jnp.float32),
@@ -168,7 +176,7 @@ def count_data(counts, layout: ClassLayout, unique: bool = True) -> CountData:
 def dep_log_probs(alpha, eps, layout: ClassLayout):
     """``[..., Ga]`` log-probability of each alpha-dependent merged class (log 0 -> -1e30)."""
     lp = bam.class_log_probs(alpha, eps, layout.num_actions)[..., jnp.asarray(layout.dep, jnp.int32)]
-    return jnp.where(jnp.isfinite(lp), lp, _NEG)
+    return jnp.where(jnp.isfinite(lp), lp, LOG_ZERO)
 
 
 def fixed_log_lik(eps, data: CountData, layout: ClassLayout):
@@ -176,7 +184,7 @@ def fixed_log_lik(eps, data: CountData, layout: ClassLayout):
     if not layout.indep:
         return jnp.zeros(())
     lp = bam.class_log_probs(jnp.asarray(0.5), eps, layout.num_actions)[..., jnp.asarray(layout.indep, jnp.int32)]
-    lp = jnp.where(jnp.isfinite(lp), lp, _NEG)
+    lp = jnp.where(jnp.isfinite(lp), lp, LOG_ZERO)
     return jnp.sum(data.fixed_counts * lp, axis=-1)
 
 
@@ -288,7 +296,8 @@ def check_possible(feats: bam.Features, eps: float, session_ids, alpha_values=(0
     bad = np.argwhere(~np.isfinite(worst) & np.asarray(feats.mask))
     if len(bad):
         where = ", ".join(f"session {session_ids[s]} step {t}" for s, t in bad[:20])
-        raise ValueError(f"BAM with eps = {eps}: the logged human action has probability zero for every alpha at {where}")
+        raise ImpossibleObservation(f"BAM with eps = {eps}: the logged human action has probability zero for every alpha "
+                                    f"at {where}{' and more' if len(bad) > 20 else ''}")
 
 
 # --- the numpyro models -------------------------------------------------------------------
@@ -400,4 +409,6 @@ def bam_steps(feats: bam.Features, human_action=None, *, alpha_prior: str = "hie
     alpha_s = alpha[feats.participant][:, None]
     probs = bam.action_probs(alpha_s, eps_v, feats.human_mode_action, feats.robot_mode_action, feats.num_actions)
     with numpyro.plate("session", feats.mask.shape[0], dim=-2), numpyro.plate("step", feats.mask.shape[1], dim=-1):
-        numpyro.sample("human_action", dist.Categorical(probs=probs).mask(feats.mask), obs=human_action)
+        # logits, not probs: an exact zero (eps = 0) must not reach a log's gradient
+        logits = jnp.maximum(bam.safe_log(probs), LOG_ZERO)
+        numpyro.sample("human_action", dist.Categorical(logits=logits).mask(feats.mask), obs=human_action)

@@ -1,40 +1,136 @@
-"""The registry of human models: one `HumanModel` per name.
+"""The registry of human models: one `HumanModel` per name, the shared fit pipeline's input.
 
-A model is one module that builds a `HumanModel` and calls `register_model`; then
-``coadapt.inference.fit(sessions, task, model=name)`` (and ``coadapt fit <name>``) fit it,
-and the simulator and planners use its ``human_policy`` and ``action_probs``.
-See docs/custom_models.md for a worked example.
+A model family registers a `HumanModel`: its action probabilities (the one definition the
+simulator, the numpyro model and the planners share), how to compute its data from logs,
+its numpyro model, and the participant log-likelihood that model comparison leaves out.
+`coadapt.inference.fit(sessions, task, model=name)` and ``coadapt fit <name>`` then fit it
+through one pipeline (features → sampler → optional hooks → InferenceData); the command line
+builds ``coadapt fit <name>``'s options from `HumanModel.options`.
+
+Models in other packages register through the ``coadapt.models`` entry-point group (as
+pytest finds its plugins): an entry point names a module (or a callable) that, imported
+(or called), calls `register_model`. See docs/custom_models.md for a worked example.
+
+The log-likelihood contract (one thing for every model, checked by tests): the
+``log_likelihood`` hook returns ``[D, P]`` values, ``log p(y_i | theta_d)``: participant i's
+logged data given draw d of the *population-level* parameters, with participant i's own
+parameters integrated out against their prior given theta_d. Leaving one participant out of
+PSIS-LOO is then leaving one person out, and two models' values are comparable. A model
+without population-level parameters integrates each participant's parameters against their
+fixed prior (the value is the same for every draw).
 """
 
 from __future__ import annotations
 
+from importlib import metadata
 from typing import Any, Callable, NamedTuple
+
+ENTRY_POINT_GROUP = "coadapt.models"
+
+
+class Option(NamedTuple):
+    """One option of a model: a keyword of `fit` and an option of ``coadapt fit <name>``.
+
+    Attributes:
+      name: the keyword, e.g. ``"alpha_prior"`` (the command line spells it ``--alpha-prior``).
+      default: the default value (hashable: tuples, not lists).
+      help: one line for ``--help``.
+      parse: ``str -> value`` for the command line (default: the default's type; ``float``
+        when the default is None).
+      choices: the allowed values, or None.
+      check: ``value -> message or None``: a message says what is wrong with a value.
+      cli: False hides the option from the command line (library-only options).
+    """
+
+    name: str
+    default: Any
+    help: str
+    parse: Callable[[str], Any] | None = None
+    choices: tuple | None = None
+    check: Callable[[Any], str | None] | None = None
+    cli: bool = True
 
 
 class HumanModel(NamedTuple):
     """Everything coadapt needs to know about one human model.
 
+    Letters: D posterior draws, P participants, N logged steps.
+
     Attributes:
       name: registry name, e.g. ``"bam"``.
+      description: one line for ``--help`` and ``coadapt models``.
       action_probs: the pure JAX function giving the person's action probabilities.
-      features: ``(sessions, task, **options) -> features`` computed once from the logs.
-      numpyro_model: the model as a plain numpyro function of the features (observation
-        ``None`` gives the prior predictive).
-      fit: ``(sessions, task, **options) -> arviz.InferenceData``.
+      features: ``(sessions, task, **options) -> data``: a pytree of arrays computed once
+        from the logs (everything the numpyro model and the hooks need).
+      numpyro_model: ``(data, **options)``: a plain numpyro model; per-participant sites
+        live in ``numpyro.plate("participant", P)``.
+      log_likelihood: ``(data, draws, **options) -> [D, P]`` under the contract in the module
+        docstring; ``draws`` maps site names to ``[D, ...]`` arrays.
+      participant_sites: posterior variables with a trailing participant axis.
+      options: the model's `Option` s (their defaults are the model's defaults).
       human_policy: ``(task, **options) -> coadapt.tasks.HumanPolicy`` for the simulator.
-      description: one line for ``--help`` and listings.
+      complete: optional ``(key, data, draws, num_draws, **options) -> draws``: add what the
+        sampler did not sample (e.g. BAM's Rao-Blackwellised alpha draws).
+      step_log_likelihood: optional ``(data, draws, **options) -> [D, N]`` per logged step.
+      prior: optional ``(key, data, num_draws, **options) -> draws`` of every posterior
+        variable from the prior (default: numpyro's ``Predictive`` of the model).
+      check: optional ``(data, sessions, **options)`` raising `coadapt.errors.InputError` before
+        any sampling (e.g. an observation impossible under every parameter value).
+      describe: optional ``(data, sessions, task, **options) -> dict`` with keys
+        ``observed``, ``constant``, ``coords``, ``dims``, ``attrs`` for the InferenceData.
     """
 
     name: str
+    description: str
     action_probs: Callable[..., Any]
     features: Callable[..., Any]
     numpyro_model: Callable[..., Any]
-    fit: Callable[..., Any]
+    log_likelihood: Callable[..., Any]
+    participant_sites: tuple = ()
+    options: tuple = ()
     human_policy: Callable[..., Any] | None = None
-    description: str = ""
+    complete: Callable[..., Any] | None = None
+    step_log_likelihood: Callable[..., Any] | None = None
+    prior: Callable[..., Any] | None = None
+    check: Callable[..., Any] | None = None
+    describe: Callable[..., Any] | None = None
+
+    def option(self, name: str) -> Option:
+        for opt in self.options:
+            if opt.name == name:
+                return opt
+        raise KeyError(name)
+
+    def resolve(self, given: dict) -> dict:
+        """The full options: ``given`` checked against `options`, defaults filled in.
+
+        Raises:
+          TypeError: an unknown option name (the message lists the valid ones).
+          coadapt.errors.InputError: a value outside its choices or refused by its check.
+        """
+        from coadapt.errors import InputError
+
+        known = {opt.name: opt for opt in self.options}
+        unknown = sorted(set(given) - set(known))
+        if unknown:
+            raise TypeError(f"model {self.name!r} has no option {', '.join(map(repr, unknown))} "
+                            f"(its options: {', '.join(known) or 'none'})")
+        out = {}
+        for name, opt in known.items():
+            value = given.get(name, opt.default)
+            if isinstance(value, list):
+                value = tuple(value)
+            if opt.choices is not None and value not in opt.choices:
+                raise InputError(f"{self.name}: {name}={value!r} is not one of {', '.join(map(str, opt.choices))}")
+            message = opt.check(value) if opt.check is not None else None
+            if message:
+                raise InputError(f"{self.name}: {name}={value!r}: {message}")
+            out[name] = value
+        return out
 
 
 _MODELS: dict[str, HumanModel] = {}
+_ENTRY_POINTS_LOADED = False
 
 
 def register_model(spec: HumanModel, *, overwrite: bool = False) -> HumanModel:
@@ -48,43 +144,44 @@ def register_model(spec: HumanModel, *, overwrite: bool = False) -> HumanModel:
     """
     if spec.name in _MODELS and not overwrite:
         raise ValueError(f"a human model named {spec.name!r} is already registered")
+    names = [opt.name for opt in spec.options]
+    if len(set(names)) != len(names):
+        raise ValueError(f"model {spec.name!r}: option names repeat: {names}")
     _MODELS[spec.name] = spec
     return spec
 
 
+def load_entry_points() -> list[str]:
+    """Import the models other packages register under the ``coadapt.models`` entry points (once).
+
+    Returns:
+      The entry points that failed to load, as ``"name (error)"`` strings.
+    """
+    global _ENTRY_POINTS_LOADED
+    if _ENTRY_POINTS_LOADED:
+        return []
+    _ENTRY_POINTS_LOADED = True
+    failed = []
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            obj = ep.load()
+            if callable(obj):
+                obj()
+        except Exception as e:  # noqa: BLE001 - a broken plugin must not break coadapt
+            failed.append(f"{ep.name} ({type(e).__name__}: {e})")
+    return failed
+
+
 def get_model(name: str) -> HumanModel:
-    """The `HumanModel` registered as ``name``."""
+    """The `HumanModel` registered as ``name`` (entry points included)."""
+    if name not in _MODELS:
+        load_entry_points()
     if name not in _MODELS:
         raise KeyError(f"unknown human model {name!r} (known: {', '.join(model_names())})")
     return _MODELS[name]
 
 
 def model_names() -> list[str]:
-    """Names of the registered models, sorted."""
+    """Names of the registered models, sorted (entry points included)."""
+    load_entry_points()
     return sorted(_MODELS)
-
-
-def _fit_bam(sessions, task, **options):
-    from coadapt.inference.bam_fit import fit_bam
-
-    return fit_bam(sessions, task, **options)
-
-
-def _register_bam() -> None:
-    from coadapt.models import bam, bam_model
-
-    register_model(
-        HumanModel(
-            name="bam",
-            action_probs=bam.action_probs,
-            features=bam.features,
-            numpyro_model=bam_model.bam_counts,
-            fit=_fit_bam,
-            human_policy=bam.human_policy,
-            description="bounded-memory adaptation model (BAM paper Sec. IV)",
-        ),
-        overwrite=True,
-    )
-
-
-_register_bam()
