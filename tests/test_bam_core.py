@@ -93,13 +93,6 @@ def test_belief_update_matches_bayes_by_hand():
         np.testing.assert_allclose(np.exp(lb), post, atol=1e-6)
 
 
-def test_zero_probability_action_is_an_error():
-    grid = jnp.array([0.0, 1.0])
-    lb = bam.belief_update(jnp.log(jnp.array([1.0, 0.0])), grid, 0.0, 1, 0, 0, num_actions=2)
-    with pytest.raises(ValueError, match="probability zero"):
-        bam.check_belief(lb, "session s1, step 3")
-
-
 def test_fixed_robot_against_adaptive_and_stubborn(key):
     task = table_carrying()
     params = bam.Params.create(alpha=[0.0, 1.0], eps=0.0)

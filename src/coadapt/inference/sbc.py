@@ -21,7 +21,7 @@ from scipy import stats
 
 from coadapt.models.bam_conditional import beta_conditional_draws
 from coadapt.models import bam, bam_model as bm
-from coadapt.robots import fixed_robot  # TODO tasks
+from coadapt.tasks.robots import fixed_robot
 from coadapt.tasks.simulate import simulate
 
 

@@ -73,9 +73,19 @@ class History(NamedTuple):
 
 
 def empty_history(k: int) -> History:
-    """A history of length ``k`` with nothing in it."""
+    """A history of length ``k`` with nothing in it.
+
+    Raises:
+      InputError: ``k < 1``.
+
+    Example:
+      >>> empty_history(2).human_modes.tolist()
+      [-1, -1]
+    """
+    from coadapt.errors import InputError
+
     if k < 1:
-        raise ValueError(f"BAM history length k must be >= 1, got {k}")
+        raise InputError(f"BAM history length k must be >= 1, got {k}")
     return History(jnp.full((k,), -1, jnp.int32), jnp.full((k,), -1, jnp.int32))
 
 
@@ -242,7 +252,22 @@ def class_log_probs(alpha, eps, num_actions: int):
     alpha = jnp.asarray(alpha)[..., None, None]
     eps = jnp.asarray(eps)[..., None, None]
     probs = action_probs(alpha, eps, mh, mr, h)  # [..., H, H, H]
-    return jnp.log(probs.reshape(probs.shape[:-3] + (h**3,)))
+    return safe_log(probs.reshape(probs.shape[:-3] + (h**3,)))
+
+
+def safe_log(p):
+    """``log p`` with ``-inf`` where ``p = 0`` and a finite (zero) gradient there.
+
+    ``jnp.log`` at 0 has an infinite derivative, and ``inf * 0`` in the backward pass turns
+    every gradient through it into NaN even where the value is masked afterwards.
+
+    Example:
+      >>> import jax, jax.numpy as jnp
+      >>> float(jax.grad(lambda a: safe_log(jnp.array([a, 0.0 * a])).clip(-9.0).sum())(0.5))   # jnp.log: nan
+      2.0
+    """
+    positive = p > 0
+    return jnp.where(positive, jnp.log(jnp.where(positive, p, 1.0)), -jnp.inf)
 
 
 def log_likelihood_steps(alpha, eps, feats: Features) -> jax.Array:
@@ -256,7 +281,7 @@ def log_likelihood_steps(alpha, eps, feats: Features) -> jax.Array:
     eps = jnp.asarray(eps)
     eps_s = eps[feats.participant][:, None] if eps.ndim else eps
     probs = action_probs(alpha_s, eps_s, feats.human_mode_action, feats.robot_mode_action, feats.num_actions)
-    logp = jnp.log(jnp.take_along_axis(probs, feats.human_action[..., None], axis=-1)[..., 0])
+    logp = safe_log(jnp.take_along_axis(probs, feats.human_action[..., None], axis=-1)[..., 0])
     return jnp.where(feats.mask, logp, 0.0)
 
 
@@ -278,10 +303,9 @@ def belief_update(log_belief, alpha_grid, eps, human_mode_action, robot_mode_act
       num_actions: H (static).
 
     Returns:
-      ``[Y]`` the normalised log belief after the step.
-
-    Raises nothing inside jit: a zero-probability action gives ``-inf`` everywhere;
-    `check_belief` turns that into an error outside jit.
+      ``[Y]`` the normalised log belief after the step: ``-inf`` everywhere (never NaN)
+      when the action has probability zero under every grid value. Inside jit nothing
+      can raise; `check_belief` turns that into an error outside.
 
     Example:
       >>> import jax.numpy as jnp
@@ -292,13 +316,32 @@ def belief_update(log_belief, alpha_grid, eps, human_mode_action, robot_mode_act
     """
     probs = action_probs(alpha_grid, eps, human_mode_action, robot_mode_action, num_actions)
     log_post = log_belief + jnp.log(probs[:, human_action])
-    return log_post - jax.scipy.special.logsumexp(log_post)
+    total = jax.scipy.special.logsumexp(log_post)
+    return log_post - jnp.where(jnp.isfinite(total), total, 0.0)  # all -inf stays -inf (not -inf - -inf = NaN)
 
 
 def check_belief(log_belief, where: str = "") -> None:
-    """Raise if a belief became impossible (an action of probability zero under every value)."""
+    """Raise if a belief became impossible (an action of probability zero under every value).
+
+    Args:
+      log_belief: ``[Y]`` a log belief from `belief_update`.
+      where: the place to name in the message (participant, session, step).
+
+    Raises:
+      ImpossibleObservation: the belief is ``-inf`` (or NaN) everywhere.
+
+    Example:
+      >>> import jax.numpy as jnp
+      >>> lb = belief_update(jnp.log(jnp.array([1.0, 0.0])), jnp.array([0.0, 1.0]), 0.0, 1, 0, 0, num_actions=2)
+      >>> check_belief(lb, "session s1, step 3")
+      Traceback (most recent call last):
+      ...
+      coadapt.errors.ImpossibleObservation: session s1, step 3: the human's action has probability zero under every alpha value (eps = 0?)
+    """
+    from coadapt.errors import ImpossibleObservation
+
     if not bool(jnp.all(jnp.isfinite(jnp.max(log_belief)))):
-        raise ValueError(f"{where}: the human's action has probability zero under every alpha value (eps = 0?)")
+        raise ImpossibleObservation(f"{where}: the human's action has probability zero under every alpha value (eps = 0?)")
 
 
 # --- BAM as a simulated person ----------------------------------------------------------
@@ -322,16 +365,40 @@ class Params(NamedTuple):
         )
 
 
+def _policy_init(empty, params):
+    return empty
+
+
+def _policy_probs(tables, params, history, x):
+    num_actions = tables.human_action_mode.shape[1]
+    return action_probs(params.alpha, params.eps, *mode_actions(tables, history, x, params.preferred_mode), num_actions)
+
+
+def _policy_update(tables, params, history, x, a_r, a_h):
+    return observe(tables, history, x, a_r, a_h)
+
+
 def human_policy(task, k: int = 3):
-    """BAM as a `coadapt.tasks.HumanPolicy`: samples from `action_probs`."""
+    """BAM as a `coadapt.tasks.HumanPolicy`: samples from `action_probs`.
+
+    The functions are module-level, wrapped in `jax.tree_util.Partial` with the task's
+    tables and an empty history (whose length is ``k``) as leaves: a freshly built policy
+    of the same shapes does not recompile the simulator.
+
+    Example:
+      >>> from coadapt.tasks import table_carrying
+      >>> task = table_carrying()
+      >>> person = human_policy(task, k=3)
+      >>> p = person.probs(Params.create(alpha=[1.0], eps=0.0), person.init(None), 4)   # one participant
+      >>> p[0].tolist()   # empty history: both modes are the preferred one (ccw)
+      [0.0, 1.0]
+    """
     from coadapt.tasks.simulate import HumanPolicy
 
     tables = task_tables(task)
-    num_actions = len(task.human_actions)
+    partial_ = jax.tree_util.Partial
     return HumanPolicy(
-        init=lambda params: empty_history(k),
-        probs=lambda params, history, x: action_probs(
-            params.alpha, params.eps, *mode_actions(tables, history, x, params.preferred_mode), num_actions
-        ),
-        update=lambda params, history, x, a_r, a_h: observe(tables, history, x, a_r, a_h),
+        init=partial_(_policy_init, empty_history(k)),
+        probs=partial_(_policy_probs, tables),
+        update=partial_(_policy_update, tables),
     )

@@ -7,3 +7,6 @@ __all__ = ["Task", "get_task", "register_task", "task_names", "table_carrying"]
 from coadapt.tasks.simulate import HumanPolicy, RobotPolicy, Rollout, rollout, simulate, task_arrays
 
 __all__ += ["HumanPolicy", "RobotPolicy", "Rollout", "rollout", "simulate", "task_arrays"]
+from coadapt.tasks.robots import fixed_robot, follow_robot
+
+__all__ += ["fixed_robot", "follow_robot"]

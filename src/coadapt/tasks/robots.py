@@ -1,0 +1,75 @@
+"""Robots that need no model of the person: Fixed and Follow.
+
+They live with the tasks (not in `coadapt.robots`) so that lower levels, such as
+simulation-based calibration in `coadapt.inference`, can simulate with them. Their
+functions are module-level and wrapped in `jax.tree_util.Partial` with the task's
+tables as leaves, so a freshly built robot does not recompile `coadapt.tasks.rollout`.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax.tree_util import Partial
+
+from coadapt.tasks.simulate import RobotPolicy
+
+
+def _zero(key):
+    return jnp.zeros((), jnp.int32)
+
+
+def _same(state, *_):
+    return state
+
+
+def _act_by_state(actions, state, x, key):
+    return actions[x]
+
+
+def fixed_robot(task, mode: str = "goal1") -> RobotPolicy:
+    """The Fixed robot: always acts by one mode (by default toward Goal 1).
+
+    Example:
+      >>> from coadapt.tasks import table_carrying
+      >>> robot = fixed_robot(table_carrying())
+      >>> int(robot.act(robot.init(None), 4, None))   # cw
+      0
+    """
+    actions = jnp.asarray(task.robot_mode_action[task.mode_index(mode)])
+    return RobotPolicy(init=Partial(_zero), start=Partial(_same), act=Partial(_act_by_state, actions), update=Partial(_same))
+
+
+def _mode(start_mode, *_):
+    return start_mode
+
+
+def _act_by_mode(robot_mode_action, mode, x, key):
+    return robot_mode_action[mode, x]
+
+
+def _follow(human_action_mode, mode, x, a_r, a_h):
+    seen = human_action_mode[x, a_h]
+    return jnp.where(seen >= 0, seen, mode).astype(jnp.int32)
+
+
+def follow_robot(task, initial_mode: str | None = None) -> RobotPolicy:
+    """A robot that follows the human's mode of the previous step.
+
+    At the start of each session it acts by ``initial_mode`` (default: the task's
+    preferred human mode, the preference people state before the study).
+
+    Example:
+      >>> from coadapt.tasks import table_carrying
+      >>> task = table_carrying()
+      >>> robot = follow_robot(task)
+      >>> mode = robot.update(robot.start(robot.init(None)), 4, 0, 0)   # the human turned cw
+      >>> task.modes[int(mode)], int(robot.act(mode, 4, None))
+      ('goal1', 0)
+    """
+    start_mode = jnp.asarray(task.preferred_mode if initial_mode is None else task.mode_index(initial_mode), jnp.int32)
+    return RobotPolicy(
+        init=Partial(_mode, start_mode),
+        start=Partial(_mode, start_mode),
+        act=Partial(_act_by_mode, jnp.asarray(task.robot_mode_action)),
+        update=Partial(_follow, jnp.asarray(task.human_action_mode)),
+    )
