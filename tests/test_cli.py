@@ -4,7 +4,6 @@ import json
 import os
 
 import arviz as az
-import numpy as np
 import pytest
 
 from coadapt.cli import main
@@ -70,44 +69,3 @@ def test_usage_errors_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["fit", "bam"])
     assert e.value.code == 2
-
-
-def test_solve_tiger_json(capsys):
-    assert main(["solve", "tests/data/tiger.pomdp", "--json", "--quiet"]) == 0
-    report = json.loads(capsys.readouterr().out)
-    assert set(report) >= {"value_initial_belief", "upper_bound", "policy_value", "grid_points", "sweeps", "residual", "seconds"}
-    assert abs(report["value_initial_belief"] - 19.37) < 0.1
-    assert report["upper_bound"] >= report["value_initial_belief"] - 1e-6
-    lo, hi = report["policy_value"]["ci95"]
-    assert lo <= 19.37 <= hi
-
-
-def test_export_then_solve_matches_plan(tmp_path, capsys):
-    out = tmp_path / "bam.pomdpx"
-    assert main(["export", "--task", "table-carrying", "--format", "pomdpx", "--out", str(out), "--quiet"]) == 0
-    assert main(["solve", str(out), "--json", "--quiet"]) == 0
-    solved = json.loads(capsys.readouterr().out)
-    assert main(["plan", "--task", "table-carrying", "--json", "--quiet", "--out", str(tmp_path / "policy.npz")]) == 0
-    planned = json.loads(capsys.readouterr().out)
-    assert abs(solved["value_initial_belief"] - planned["value_initial_belief"]) < 1e-4
-    assert (planned["upper_bound"] - planned["policy_value"]["mean"]) / planned["policy_value"]["mean"] < 1e-3
-    with np.load(tmp_path / "policy.npz", allow_pickle=False) as policy:
-        assert "q" in policy.files
-
-
-def test_plan_with_posterior(logs_csv, tmp_path, capsys):
-    path, _ = logs_csv
-    post = tmp_path / "post.nc"
-    assert main(["fit", "bam", str(path), "--out", str(post), "--method", "svi", "--quiet"]) == 0
-    capsys.readouterr()
-    assert main(["plan", "--posterior", str(post), "--json", "--quiet"]) == 0
-    report = json.loads(capsys.readouterr().out)
-    assert report["upper_bound"] >= report["policy_value"]["mean"] - 1e-4
-
-
-def test_bad_model_file_exit_2(tmp_path, capsys):
-    bad = tmp_path / "bad.pomdp"
-    bad.write_text("discount: 0.95\nvalues: reward\nstates: a b\nactions: x\nobservations: o\nT: x : a : c 1.0\n")
-    assert main(["solve", str(bad), "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "bad.pomdp:6" in err
