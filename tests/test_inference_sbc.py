@@ -33,7 +33,7 @@ def test_null_log_likelihood_is_exact_alpha_zero(logs_k3):
     feats = bam.features(logs_k3, TASK, 3)
     steps = bam.log_likelihood_steps(np.zeros(30, np.float32), 0.05, feats)
     per_p = np.asarray(jax.ops.segment_sum(steps.sum(1), feats.participant, num_segments=30))
-    np.testing.assert_allclose(null.log_likelihood["by_participant"].values[0, 0], per_p, rtol=1e-5)
+    np.testing.assert_allclose(null.log_likelihood["human_action"].values[0, 0], per_p, rtol=1e-5)
     inferred = null_fit(logs_k3, TASK, k=3, draws=500)
     assert 0.0 < float(inferred.posterior["eps"].mean()) < 1.0
 

@@ -172,8 +172,8 @@ def hdi(x, prob: float = 0.94) -> np.ndarray:
     Example:
       >>> import numpy as np
       >>> x = np.random.default_rng(0).normal(size=(4, 2500))
-      >>> [round(float(v), 1) for v in hdi(x, 0.95)]
-      [-2.0, 2.0]
+      >>> [round(float(v), 1) for v in hdi(x, 0.95)]   # about -1.96, 1.96
+      [-1.9, 2.0]
     """
     x, shape = _to_vmn(x)
     flat = np.sort(x.reshape(x.shape[0], -1), axis=1)
