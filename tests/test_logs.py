@@ -168,7 +168,7 @@ def test_directory_and_file_list_are_concatenated(tmp_path, rng):
     files = [logs / "c.parquet", logs / "a.csv", logs / "b.jsonl"]
     assert_sessions_equal(read_logs(files, TASK), sessions)
     assert_sessions_equal(read_logs([logs, logs / "a.csv"], TASK), sessions)  # a file named twice counts once
-    assert_sessions_equal(read_logs(str(logs), "table-carrying"), sessions)
+    assert_sessions_equal(read_logs(str(logs), table_carrying()), sessions)
 
 
 def test_labels_as_ints_or_strings_and_extra_columns(tmp_path):

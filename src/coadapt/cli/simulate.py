@@ -16,7 +16,7 @@ def cmd_simulate(args) -> int:
     from coadapt.robots import fixed_robot, follow_robot
     from coadapt.tasks import simulate
 
-    from coadapt.logs._formats import LOG_SUFFIXES, suffix
+    from coadapt.logs import LOG_SUFFIXES, log_suffix as suffix
 
     task = _task(args)
     if suffix(args.out) not in LOG_SUFFIXES:

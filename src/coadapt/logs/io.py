@@ -17,7 +17,7 @@ import numpy as np
 from coadapt._atomic import atomic_path
 from coadapt.logs import _formats
 from coadapt.logs.sessions import Sessions
-from coadapt.logs.validate import LogError, Record, _integer, _text, check
+from coadapt.logs.validate import LogError, Record, cell_text, check, parse_integer, require_task
 
 __all__ = ["read_logs", "write_logs"]
 
@@ -71,9 +71,7 @@ def read_logs(paths, task) -> Sessions:
 
 
 def _task_labels(task):
-    from coadapt.logs.validate import _resolve_task
-
-    task = _resolve_task(task)
+    task = require_task(task)
     return tuple(task.state_labels), tuple(task.robot_actions), tuple(task.human_actions)
 
 
@@ -186,10 +184,10 @@ def _columns(sessions: Sessions) -> dict:
         problems.append("session ids are not unique")
     for kind, ids in (("session", session_ids), ("participant", participant_ids)):
         for i in ids:
-            if _text(i)[0] is None:
+            if cell_text(i)[0] is None:
                 problems.append(f"{kind} id {i!r} would read back as a missing value")
     for c in condition:
-        if c != "" and _text(str(c))[0] is None:
+        if c != "" and cell_text(str(c))[0] is None:
             problems.append(f"condition {str(c)!r} would read back as empty")
     if not np.all(mask == (np.arange(width)[None, :] < lengths[:, None])):
         problems.append("a session's mask is not True on a prefix of steps")
@@ -230,7 +228,7 @@ def _columns(sessions: Sessions) -> dict:
 def _label_values(labels, index) -> list:
     """Labels of ``index``: ints when every label is an integer's canonical text, else str."""
     labels = [str(label) for label in labels]
-    as_int = [_integer(label) for label in labels]
+    as_int = [parse_integer(label) for label in labels]
     if all(n is not None and str(n) == label for n, label in zip(as_int, labels)):
         return [as_int[i] for i in index]
     return [labels[i] for i in index]

@@ -103,7 +103,7 @@ def validate_logs(paths, task) -> list[str]:
 
 def check(paths, task) -> tuple[list[Record], list[str]]:
     """Load and check logs. Returns (records in file order, problems in file and row order)."""
-    task = _resolve_task(task)
+    task = require_task(task)
     files, problems = _formats.expand_paths(paths)
     vocab = {
         "state": _Vocab(task.state_labels),
@@ -132,11 +132,11 @@ def check(paths, task) -> tuple[list[Record], list[str]]:
     return records, problems
 
 
-def _resolve_task(task):
+def require_task(task):
+    """Logs are read against a task object (``coadapt.tasks.get_task(name)``), never a name:
+    ``logs`` sits below ``tasks`` in the import order."""
     if isinstance(task, str):
-        from coadapt.tasks import get_task  # late import: coadapt.tasks imports coadapt.logs
-
-        return get_task(task)
+        raise TypeError(f"expected a Task (e.g. coadapt.tasks.get_task({task!r})), got the name {task!r}")
     return task
 
 
@@ -166,7 +166,7 @@ def _describe(value) -> str:
     return f"a {type(value).__name__}"
 
 
-def _text(value) -> tuple[str | None, str | None]:
+def cell_text(value) -> tuple[str | None, str | None]:
     """A cell as text: (text or None when missing, or an error message)."""
     if value is None:
         return None, None
@@ -187,7 +187,7 @@ def _text(value) -> tuple[str | None, str | None]:
     return None, f"expected a string or integer, got {_describe(value)}"
 
 
-def _integer(text: str) -> int | None:
+def parse_integer(text: str) -> int | None:
     """The whole number written in ``text`` ("3", "+3", "3.0"), or None."""
     match = _INT.fullmatch(text)
     if match is None or len(match.group(2).lstrip("0")) > _MAX_DIGITS:
@@ -197,7 +197,7 @@ def _integer(text: str) -> int | None:
 
 def _parse_cell(column: str, raw, vocab: dict, task_name: str) -> tuple:
     """One cell's value, or the problem with it: ``(value, None)`` or ``(None, message)``."""
-    text, error = _text(raw)
+    text, error = cell_text(raw)
     if error is not None:
         return None, error
     if column == "condition":
@@ -205,7 +205,7 @@ def _parse_cell(column: str, raw, vocab: dict, task_name: str) -> tuple:
     if column == "round":
         if text is None:
             return -1, None
-        number = _integer(text)
+        number = parse_integer(text)
         if number is None:
             return None, f"not a whole number: {_show(text)}"
         if not -1 <= number <= _ROUND_MAX:
@@ -214,7 +214,7 @@ def _parse_cell(column: str, raw, vocab: dict, task_name: str) -> tuple:
     if text is None:
         return None, "missing value (empty or NaN)"
     if column == "step":
-        number = _integer(text)
+        number = parse_integer(text)
         if number is None:
             return None, f"step is not a whole number: {_show(text)}"
         return number, None
