@@ -24,12 +24,13 @@ def default_cache_dir() -> Path | None:
     return Path(base) / "coadapt" / "jax"
 
 
-def enable_compilation_cache(path=None, min_compile_seconds: float = 0.5) -> Path | None:
-    """Store compiled programs that took at least ``min_compile_seconds`` in ``path``.
+def enable_compilation_cache(path=None, min_compile_seconds: float = 0.0) -> Path | None:
+    """Store compiled programs (those that took at least ``min_compile_seconds``) in ``path``.
 
     Args:
       path: the folder (default `default_cache_dir`); created if needed.
-      min_compile_seconds: programs that compile faster are not worth a file.
+      min_compile_seconds: skip programs that compile faster (0: keep all; the eager
+        operations of a fit are many small programs that together take seconds).
 
     Returns:
       The folder in use, or None when the cache is off or the folder cannot be created.

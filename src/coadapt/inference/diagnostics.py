@@ -183,3 +183,30 @@ def hdi(x, prob: float = 0.94) -> np.ndarray:
     start = np.argmin(width, axis=1)
     rows = np.arange(flat.shape[0])
     return np.stack([flat[rows, start], flat[rows, start + keep]], axis=-1).reshape(shape + (2,))
+
+
+def all_diagnostics(x) -> dict:
+    """``mcse_mean, mcse_sd, ess_bulk, ess_tail, r_hat`` of ``[chain, draw, ...]`` draws at once.
+
+    The same values as the functions above, sharing the layout and the rank normalisation
+    (the sorts dominate the cost at thousands of parameters).
+    """
+    xs, shape = _to_vmn(x)
+    v = xs.shape[0]
+    flat = xs.reshape(v, -1)
+    split = _split(xs)
+    z = _z_scale(split)
+    folded = np.abs(xs - np.median(flat, axis=1)[:, None, None])
+    out = {}
+    sd = flat.std(axis=1, ddof=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out["mcse_mean"] = sd / np.sqrt(_ess(split))
+        sq = (xs - flat.mean(axis=1)[:, None, None]) ** 2
+        evar = sq.reshape(v, -1).mean(axis=1)
+        varvar = ((sq.reshape(v, -1) ** 2).mean(axis=1) - evar**2) / _ess(_split(sq))
+        out["mcse_sd"] = np.sqrt(varvar / evar / 4)
+        out["ess_bulk"] = _ess(z)
+        levels = np.quantile(flat, [0.05, 0.95], axis=1)  # [2, V]
+        out["ess_tail"] = np.minimum(*[_ess(_split((xs <= q[:, None, None]).astype(np.float64))) for q in levels])
+        out["r_hat"] = np.maximum(_rhat_basic(z), _rhat_basic(_z_scale(_split(folded))))
+    return {k: val.reshape(shape) for k, val in out.items()}

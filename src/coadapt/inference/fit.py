@@ -18,7 +18,7 @@ import numpy as np
 
 from coadapt.errors import ConvergenceWarning, InputError
 from coadapt.inference import idata as idata_mod
-from coadapt.inference.runners import latent_sites, partition, combine, run_nuts, run_svi
+from coadapt.inference.runners import combine, latent_site_names, partition, run_nuts, run_svi
 from coadapt.inference.summary import convergence, summary
 from coadapt.models.registry import get_model
 
@@ -177,7 +177,7 @@ def _sample(spec, data, opts, run, key, progress):
 
     arrays, static = partition(data)
     model = _model_of(spec)
-    if not latent_sites(lambda a: model(combine(a, static), **opts), jax.random.PRNGKey(0), arrays):
+    if not latent_site_names(lambda a: model(combine(a, static), **opts), arrays):
         return Draws({}, {}, np.zeros(0), "exact")
     label = f"{spec.name} {run['method']}"
     if run["method"] == "nuts":

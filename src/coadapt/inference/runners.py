@@ -205,6 +205,18 @@ def latent_sites(model, key, data) -> dict:
             if site["type"] == "sample" and not site["is_observed"] and not site["fn"].support.is_discrete}
 
 
+def latent_site_names(model, data) -> tuple:
+    """The names of `latent_sites`, found by abstract tracing (nothing runs or compiles)."""
+    names = []
+
+    def probe(arrays):
+        names.extend(latent_sites(model, jax.random.PRNGKey(0), arrays))
+        return jnp.zeros(())
+
+    jax.eval_shape(probe, data)
+    return tuple(names)
+
+
 def prototype(model, key, data) -> dict:
     """Unconstrained values of every latent site (the structure NUTS samples)."""
     return {name: biject_to(site["fn"].support).inv(site["value"]) for name, site in latent_sites(model, key, data).items()}

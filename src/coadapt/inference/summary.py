@@ -8,6 +8,8 @@ Python: ~30 s for 10,000 participants' alphas).
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import pandas as pd
 
@@ -40,6 +42,9 @@ def is_mcmc(idata) -> bool:
     return idata.posterior.attrs.get("method", "nuts") not in ("svi", "exact")
 
 
+_TABLES: dict = {}
+
+
 def summary(idata, *, var_names=None, hdi_prob: float = 0.94) -> pd.DataFrame:
     """Mean, sd, HDI, MCSE, bulk and tail ESS and R-hat of every posterior element.
 
@@ -57,6 +62,19 @@ def summary(idata, *, var_names=None, hdi_prob: float = 0.94) -> pd.DataFrame:
       >>> list(table.index), list(table.columns)[:4]
       (['alpha[a]', 'alpha[b]', 'alpha[c]'], ['mean', 'sd', 'hdi_3%', 'hdi_97%'])
     """
+    key = (id(idata), id(idata.posterior), tuple(var_names or ()), hdi_prob)
+    if key in _TABLES and _TABLES[key][0]() is idata:
+        return _TABLES[key][1].copy()
+    table = _summary(idata, var_names, hdi_prob)
+    try:
+        _TABLES[key] = (weakref.ref(idata), table)
+        weakref.finalize(idata, _TABLES.pop, key, None)
+    except TypeError:  # not weak-referenceable: no memo
+        pass
+    return table.copy()
+
+
+def _summary(idata, var_names, hdi_prob):
     labels, x = _rows(idata, var_names)
     lo, hi = f"hdi_{100 * (1 - hdi_prob) / 2:g}%", f"hdi_{100 * (1 + hdi_prob) / 2:g}%"
     flat = x.reshape(-1, x.shape[-1])
@@ -64,12 +82,12 @@ def summary(idata, *, var_names=None, hdi_prob: float = 0.94) -> pd.DataFrame:
     table = {"mean": flat.mean(0), "sd": flat.std(0, ddof=1), lo: interval[:, 0], hi: interval[:, 1]}
     if is_mcmc(idata):
         const = np.ptp(flat, axis=0) == 0  # fixed values: perfectly mixed, not NaN
-        with np.errstate(divide="ignore", invalid="ignore"):
-            table["mcse_mean"] = np.where(const, 0.0, dg.mcse_mean(x))
-            table["mcse_sd"] = np.where(const, 0.0, dg.mcse_sd(x))
-            table["ess_bulk"] = np.where(const, flat.shape[0], dg.ess_bulk(x))
-            table["ess_tail"] = np.where(const, flat.shape[0], dg.ess_tail(x))
-            table["r_hat"] = np.where(const, 1.0, dg.rhat(x)) if x.shape[0] > 1 else np.full(len(labels), np.nan)
+        d = dg.all_diagnostics(x)
+        table["mcse_mean"] = np.where(const, 0.0, d["mcse_mean"])
+        table["mcse_sd"] = np.where(const, 0.0, d["mcse_sd"])
+        table["ess_bulk"] = np.where(const, flat.shape[0], d["ess_bulk"])
+        table["ess_tail"] = np.where(const, flat.shape[0], d["ess_tail"])
+        table["r_hat"] = np.where(const, 1.0, d["r_hat"]) if x.shape[0] > 1 else np.full(len(labels), np.nan)
     return pd.DataFrame(table, index=labels)
 
 

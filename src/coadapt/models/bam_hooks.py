@@ -148,10 +148,24 @@ def step_log_likelihood(data: BamData, draws: dict, *, eps=None, **_):
 
 
 def prior(key, data: BamData, num_draws: int, *, alpha_prior="hierarchical", eps=None, alpha_grid=bam.DEFAULT_ALPHA_GRID, **_):
-    """Draws of every posterior variable from the prior (the model with ``data=None``)."""
+    """Draws of every posterior variable from the prior (the model with ``data=None``).
+
+    With the hierarchical prior each ``alpha_i | population ~ Beta`` is drawn by the same
+    exact inverse-CDF sampler as the posterior's alphas, given no data (JAX's Beta sampler
+    takes seconds per million draws on CPU).
+    """
+    key_model, key_alpha = jax.random.split(key)
+    num_p = int(data.steps.num_participants)
+    hierarchical = alpha_prior == "hierarchical"
     sample = _prior_program(data.layout, alpha_prior, None if eps is None else float(eps), tuple(map(float, alpha_grid)),
-                            int(data.steps.num_participants), int(num_draws))
-    return {name: v for name, v in sample(key).items() if name != "alpha_index"}
+                            1 if hierarchical else num_p, int(num_draws))
+    out = {name: v for name, v in sample(key_model).items() if name != "alpha_index"}
+    if hierarchical:
+        no_data = jnp.zeros((1, len(data.layout.dep)), jnp.float32)
+        out["alpha"] = conditional.beta_conditional_draws(
+            key_alpha, out["alpha_mean"], out["alpha_concentration"], _eps_draws(out, eps, int(num_draws)), no_data,
+            jnp.zeros((num_p,), jnp.int32), data.layout, data.nodes)
+    return out
 
 
 @lru_cache(maxsize=16)
