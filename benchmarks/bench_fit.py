@@ -10,7 +10,10 @@ Rao-Blackwellised alpha draws, log-likelihood, InferenceData; compilation includ
 * `fit` with SVI (3000 steps, 4000 draws from the guide);
 * the straightforward model (explicit alpha_i, one likelihood term per step,
   ``collapse=False``) at 1,000 participants, in the same run, as the reference;
-* the per-step latency of the jitted `bam.belief_update`.
+* the per-step latency of the jitted `bam.belief_update`;
+* ``--process``: the whole ``coadapt fit bam`` process, with a fresh and with a populated
+  compilation cache, beside the same model in PyMC (`bench_process.py`, which needs a
+  PyMC environment; see its docstring).
 
 Run: ``python benchmarks/bench_fit.py [--sizes 100 1000 10000] [--devices 4] [--json out.json]``.
 ``--devices`` sets XLA's host device count before JAX starts, so NUTS runs its chains in
@@ -33,6 +36,7 @@ def main(argv=None):
     parser.add_argument("--reference-size", type=int, default=1000, help="0 skips the uncollapsed reference")
     parser.add_argument("--no-svi", action="store_true")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--process", action="store_true", help="also time whole processes (bench_process.py)")
     args = parser.parse_args(argv)
     if args.devices > 1:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}").strip()
@@ -91,7 +95,7 @@ def main(argv=None):
     if args.reference_size:
         logs = subset(args.reference_size)
         t = time.perf_counter()
-        post = fit(logs, task, collapse=False, progress=False, seed=1, log_likelihood="none")
+        post = fit(logs, task, collapse=False, progress=False, seed=1, step_log_likelihood=False)
         record("per-step", args.reference_size, "nuts", time.perf_counter() - t, post)
 
     # belief update latency, one jitted call per step (dispatch included)
@@ -116,6 +120,11 @@ def main(argv=None):
         print(f"\nper-step / collapsed at {ref[0]['participants']} participants: "
               f"{ref[0]['seconds'] / same[0]['seconds']:.1f}x the time")
     print(f"belief_update: {latency_us:.1f} us per step (jitted, one call per step)")
+    if args.process:
+        import subprocess
+
+        subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "bench_process.py"), "--participants",
+                        str(args.reference_size or 1000)], check=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"fits": rows, "belief_update_us": latency_us, "devices": jax.local_device_count()}, f, indent=1)
