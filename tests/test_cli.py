@@ -69,3 +69,19 @@ def test_usage_errors_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["fit", "bam"])
     assert e.value.code == 2
+
+
+def test_simulate_options_are_checked_before_any_work(tmp_path, capsys):
+    cases = [
+        (["--out", str(tmp_path / "x.txt")], "--out"),
+        (["--k", "0"], "--k 0"),
+        (["--participants", "0"], "--participants 0"),
+        (["--eps", "2"], "--eps 2"),
+        (["--truth", str(tmp_path / "t.txt")], "--truth"),
+    ]
+    for extra, message in cases:
+        argv = ["simulate", "--participants", "3", "--out", str(tmp_path / "x.csv"), "--quiet"] + extra
+        assert main(argv) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, (extra, err)
+    assert list(tmp_path.iterdir()) == []

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from coadapt.errors import ConvergenceWarning
     from coadapt.inference import fit
     from coadapt.models import bam
     from coadapt.models.population import sample_alpha
@@ -54,7 +56,11 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
 
     # 2. fit BAM (hierarchical Beta population, eps inferred) by NUTS
     _say(quiet, "[2/4] fitting BAM by NUTS (4 chains x 500 draws)")
-    idata = fit(logs, task, k=STUDY["k"], method="nuts", chains=4, draws=500, warmup=500, seed=seed, progress=not quiet)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        idata = fit(logs, task, k=STUDY["k"], method="nuts", chains=4, draws=500, warmup=500, seed=seed, progress=not quiet)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
     alpha_post = idata.posterior["alpha"].values.reshape(-1, n)
     mean = alpha_post.mean(0)
     lo, hi = np.quantile(alpha_post, [0.05, 0.95], axis=0)
