@@ -13,7 +13,7 @@ import traceback
 
 from coadapt.cli._common import UsageError
 
-__all__ = ["UsageError", "build_parser", "main"]
+__all__ = ["UsageError", "build_parser", "console_main", "main"]
 
 
 def _global_options() -> argparse.ArgumentParser:
@@ -89,6 +89,23 @@ def main(argv=None) -> int:
         print(f"coadapt: internal error: {type(e).__name__}: {e}"
               + ("" if debug else " (run again with --debug for the traceback; please report it)"), file=sys.stderr)
         return 1
+
+
+def console_main() -> int:
+    """The ``coadapt`` console script: `main` under a fixed ``PYTHONHASHSEED``.
+
+    Some compiled programs (numpyro's ELBO sums its sites in ``set`` order) differ with
+    Python's per-process string-hash seed, so the persistent compilation cache would miss
+    them in every new process. A fixed seed makes them identical; it must be set before the
+    interpreter starts, hence one re-exec (tens of milliseconds) when it is not set.
+    """
+    if os.environ.get("PYTHONHASHSEED") is None:
+        env = {**os.environ, "PYTHONHASHSEED": "0"}
+        try:
+            os.execve(sys.executable, [sys.executable, "-m", "coadapt.cli", *sys.argv[1:]], env)
+        except OSError:
+            pass  # cannot re-exec: run as we are, the cache just misses those programs
+    return main()
 
 
 if __name__ == "__main__":
