@@ -155,3 +155,16 @@ def test_method_specific_options_are_checked_at_the_entry_point(saved):
         fit(logs, TASK, alpha_prior="flat")
     with pytest.raises(InputError, match="k=0"):
         fit(logs, TASK, k=0)
+
+
+def test_progress_is_plain_lines_without_escape_codes_when_not_a_terminal():
+    import io
+
+    out = io.StringIO()
+    bar = runners.Progress("bam nuts", 200, True, file=out)
+    for _ in range(4):
+        bar.update(50, "sample", "0 divergences")
+    bar.close()
+    text = out.getvalue()
+    assert "\x1b" not in text and "\r" not in text
+    assert text.count("\n") <= 5 and "bam nuts: sample 200/200" in text

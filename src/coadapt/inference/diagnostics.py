@@ -120,10 +120,29 @@ def ess_bulk(x) -> np.ndarray:
     return _ess(_z_scale(_split(x))).reshape(shape)
 
 
-def ess_mean(x) -> np.ndarray:
-    """Effective sample size for the mean (split chains, no rank normalisation), per trailing element."""
-    x, shape = _to_vmn(x)
-    return _ess(_split(x)).reshape(shape)
+def _ess_tail(xs):
+    levels = np.quantile(xs.reshape(xs.shape[0], -1), [0.05, 0.95], axis=1)  # [2, V]
+    return np.minimum(*[_ess(_split((xs <= q[:, None, None]).astype(np.float64))) for q in levels])
+
+
+def _mcse_mean(xs):
+    sd = xs.reshape(xs.shape[0], -1).std(axis=1, ddof=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return sd / np.sqrt(_ess(_split(xs)))
+
+
+def _mcse_sd(xs):
+    v = xs.shape[0]
+    sq = (xs - xs.reshape(v, -1).mean(axis=1)[:, None, None]) ** 2
+    evar = sq.reshape(v, -1).mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        varvar = ((sq.reshape(v, -1) ** 2).mean(axis=1) - evar**2) / _ess(_split(sq))
+        return np.sqrt(varvar / evar / 4)
+
+
+def _per_element(fn, x):
+    xs, shape = _to_vmn(x)
+    return fn(xs).reshape(shape)
 
 
 def ess_tail(x) -> np.ndarray:
@@ -135,33 +154,17 @@ def ess_tail(x) -> np.ndarray:
       >>> bool(ess_tail(x) > 1000)
       True
     """
-    x, shape = _to_vmn(x)
-    flat = x.reshape(x.shape[0], -1)
-    out = []
-    for q in (0.05, 0.95):
-        level = np.quantile(flat, q, axis=1)[:, None, None]
-        out.append(_ess(_split((x <= level).astype(np.float64))))
-    return np.minimum(*out).reshape(shape)
+    return _per_element(_ess_tail, x)
 
 
 def mcse_mean(x) -> np.ndarray:
     """Monte Carlo standard error of the mean: ``sd / sqrt(ess_mean)``."""
-    xs, shape = _to_vmn(x)
-    sd = xs.reshape(xs.shape[0], -1).std(axis=1, ddof=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (sd / np.sqrt(_ess(_split(xs)))).reshape(shape)
+    return _per_element(_mcse_mean, x)
 
 
 def mcse_sd(x) -> np.ndarray:
     """Monte Carlo standard error of the standard deviation (as `arviz.mcse(method="sd")`)."""
-    xs, shape = _to_vmn(x)
-    flat = xs.reshape(xs.shape[0], -1)
-    sq = (xs - flat.mean(axis=1)[:, None, None]) ** 2
-    ess = _ess(_split(sq))
-    evar = sq.reshape(sq.shape[0], -1).mean(axis=1)
-    varvar = ((sq.reshape(sq.shape[0], -1) ** 2).mean(axis=1) - evar**2) / ess
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.sqrt(varvar / evar / 4).reshape(shape)
+    return _per_element(_mcse_sd, x)
 
 
 def hdi(x, prob: float = 0.94) -> np.ndarray:
@@ -189,24 +192,11 @@ def all_diagnostics(x) -> dict:
     """``mcse_mean, mcse_sd, ess_bulk, ess_tail, r_hat`` of ``[chain, draw, ...]`` draws at once.
 
     The same values as the functions above, sharing the layout and the rank normalisation
-    (the sorts dominate the cost at thousands of parameters).
+    of the split chains (the sorts dominate the cost at thousands of parameters).
     """
     xs, shape = _to_vmn(x)
-    v = xs.shape[0]
-    flat = xs.reshape(v, -1)
-    split = _split(xs)
-    z = _z_scale(split)
-    folded = np.abs(xs - np.median(flat, axis=1)[:, None, None])
-    out = {}
-    sd = flat.std(axis=1, ddof=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out["mcse_mean"] = sd / np.sqrt(_ess(split))
-        sq = (xs - flat.mean(axis=1)[:, None, None]) ** 2
-        evar = sq.reshape(v, -1).mean(axis=1)
-        varvar = ((sq.reshape(v, -1) ** 2).mean(axis=1) - evar**2) / _ess(_split(sq))
-        out["mcse_sd"] = np.sqrt(varvar / evar / 4)
-        out["ess_bulk"] = _ess(z)
-        levels = np.quantile(flat, [0.05, 0.95], axis=1)  # [2, V]
-        out["ess_tail"] = np.minimum(*[_ess(_split((xs <= q[:, None, None]).astype(np.float64))) for q in levels])
-        out["r_hat"] = np.maximum(_rhat_basic(z), _rhat_basic(_z_scale(_split(folded))))
-    return {k: val.reshape(shape) for k, val in out.items()}
+    z = _z_scale(_split(xs))
+    folded = np.abs(xs - np.median(xs.reshape(xs.shape[0], -1), axis=1)[:, None, None])
+    out = {"mcse_mean": _mcse_mean(xs), "mcse_sd": _mcse_sd(xs), "ess_bulk": _ess(z), "ess_tail": _ess_tail(xs),
+           "r_hat": np.maximum(_rhat_basic(z), _rhat_basic(_z_scale(_split(folded))))}
+    return {k: v.reshape(shape) for k, v in out.items()}
