@@ -4,7 +4,7 @@ import ast
 import pathlib
 
 SRC = pathlib.Path(__file__).resolve().parents[1] / "src" / "coadapt"
-LEVELS = {"errors": 0, "_atomic": 0, "cache": 0, "logs": 1, "tasks": 2, "models": 3, "inference": 4, "planning": 4,
+LEVELS = {"errors": 0, "_atomic": 0, "cache": 0, "pytrees": 0, "logs": 1, "tasks": 2, "models": 3, "inference": 4, "planning": 4,
           "robots": 5, "studies": 6, "cli": 7}
 SIBLINGS_APART = {("inference", "planning"), ("planning", "inference")}  # same level, independent of each other
 

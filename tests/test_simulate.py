@@ -17,7 +17,7 @@ from coadapt.planning.builders import tiger_momdp
 from coadapt.robots import mutual_robot
 from coadapt.tasks import RobotPolicy, rollout, simulate, table_carrying, task_arrays
 from coadapt.tasks.robots import fixed_robot, follow_robot
-from coadapt.tasks.simulate import join_static, split_static
+from coadapt.pytrees import join_static, split_static
 
 TASK = table_carrying()
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from coadapt.errors import ConvergenceWarning, InputError
 from coadapt.inference import idata as idata_mod
-from coadapt.inference.runners import combine, latent_site_names, partition, run_nuts, run_svi
+from coadapt.inference.runners import latent_site_names, run_nuts, run_svi
+from coadapt.pytrees import join_static, split_static
 from coadapt.inference.summary import convergence, summary
 from coadapt.models.registry import get_model
 
@@ -175,9 +176,9 @@ def _sample(spec, data, opts, run, key, progress):
     """Run the sampler on the model's latent sites (none left: the "exact" path)."""
     from coadapt.inference.runners import Draws
 
-    arrays, static = partition(data)
+    arrays, static = split_static(data)
     model = _model_of(spec)
-    if not latent_site_names(lambda a: model(combine(a, static), **opts), arrays):
+    if not latent_site_names(lambda a: model(join_static(a, static), **opts), arrays):
         return Draws({}, {}, np.zeros(0), "exact")
     label = f"{spec.name} {run['method']}"
     if run["method"] == "nuts":

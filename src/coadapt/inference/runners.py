@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +29,7 @@ from numpyro.infer.hmc import hmc
 from numpyro.infer.util import constrain_fn, find_valid_initial_params, potential_energy
 
 from coadapt.errors import InputError
+from coadapt.pytrees import join_static, split_static
 
 
 class Draws(NamedTuple):
@@ -51,40 +52,11 @@ class Draws(NamedTuple):
 # --- data with a static part ----------------------------------------------------------------
 
 
-class Static(NamedTuple):
-    """The non-array part of a pytree (hashable): its structure and its non-array leaves."""
-
-    treedef: Any
-    leaves: tuple
-
-
-def partition(tree):
-    """Split a pytree into its arrays (traced) and the rest (`Static`, hashable).
-
-    Example:
-      >>> import numpy as np
-      >>> arrays, static = partition({"x": np.zeros(3), "n": 3})
-      >>> combine(arrays, static)["n"]
-      3
-    """
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    is_array = [isinstance(v, (jax.Array, np.ndarray)) for v in leaves]
-    arrays = [jnp.asarray(v) if a else None for v, a in zip(leaves, is_array)]
-    static = tuple(None if a else v for v, a in zip(leaves, is_array))
-    return arrays, Static(treedef, static)
-
-
-def combine(arrays, static: Static):
-    """The inverse of `partition`."""
-    leaves = [s if a is None else a for a, s in zip(arrays, static.leaves)]
-    return jax.tree_util.tree_unflatten(static.treedef, leaves)
-
-
-def _bound_model(model, static: Static, options: tuple):
-    """``arrays -> model(combine(arrays, static), **options)`` as a numpyro model."""
+def _bound_model(model, static, options: tuple):
+    """``arrays -> model(join_static(arrays, static), **options)`` as a numpyro model."""
 
     def bound(arrays):
-        return model(combine(arrays, static), **dict(options))
+        return model(join_static(arrays, static), **dict(options))
 
     return bound
 
@@ -247,7 +219,7 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
     Args:
       model: a numpyro model ``(data, **options)``.
       key: PRNG key.
-      data: a pytree; its arrays are traced, the rest is static (see `partition`).
+      data: a pytree; its arrays are traced, the rest is static (see `coadapt.pytrees.split_static`).
       options: hashable keyword arguments of the model.
 
     Example:
@@ -258,7 +230,7 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
       >>> d.samples["x"].shape, d.stats["energy"].shape
       ((2, 50), (2, 50))
     """
-    arrays, static = partition(data)
+    arrays, static = split_static(data)
     opts = freeze(options)
     method = chain_method(chains)
     settings = dict(chains=chains, warmup=warmup, method=method, target_accept_prob=float(target_accept_prob),
@@ -340,7 +312,7 @@ def run_svi(model, key, data, *, options: dict | None = None, steps: int = 3000,
       >>> d.samples["x"].shape, d.losses.shape
       ((1, 100), (500,))
     """
-    arrays, static = partition(data)
+    arrays, static = split_static(data)
     opts = freeze(options)
     settings = dict(steps=int(steps), learning_rate=float(learning_rate), num_draws=int(draws))
     prog = _program("svi", lambda: _SviProgram(model, static, opts, **settings),

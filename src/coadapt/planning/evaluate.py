@@ -22,6 +22,7 @@ import numpy as np
 from coadapt.planning.mdp import arrays_only, mdp_values, value_bounds, worst_values
 from coadapt.planning.momdp import MOMDP
 from coadapt.planning.policy import Policy
+from coadapt.pytrees import join_static, split_static
 
 
 class PolicyValue(NamedTuple):
@@ -47,8 +48,10 @@ def horizon_for(momdp: MOMDP, tail: float = 1e-4) -> int:
     return int(np.ceil(np.log(tail / vmax) / np.log(float(momdp.discount))))
 
 
-@partial(jax.jit, static_argnames=("policy", "num_episodes", "horizon"))
-def _simulate(m: MOMDP, policy: Policy, key, num_episodes: int, horizon: int):
+@partial(jax.jit, static_argnames=("static", "num_episodes", "horizon"))
+def _simulate(m: MOMDP, policy_arrays, static, key, num_episodes: int, horizon: int):
+    policy = join_static(policy_arrays, static)
+
     def episode(key):
         key_y, key_steps = jax.random.split(key)
         y0 = jax.random.categorical(key_y, jnp.log(m.initial_belief))
@@ -101,7 +104,8 @@ def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096,
     horizon = horizon_for(momdp, tail) if horizon is None else int(horizon)
     lo, hi = value_bounds(arrays_only(momdp))
     tail = float(momdp.discount) ** horizon * max(abs(float(lo)), abs(float(hi)))
-    returns = np.asarray(_simulate(arrays_only(momdp), policy, key, int(num_episodes), horizon), np.float64)
+    arrays, static = split_static(policy)  # a freshly built policy of the same shapes compiles nothing
+    returns = np.asarray(_simulate(arrays_only(momdp), arrays, static, key, int(num_episodes), horizon), np.float64)
     mean = float(returns.mean())
     se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("inf")
     return PolicyValue(mean, (mean - 1.96 * se - tail, mean + 1.96 * se + tail), se, int(num_episodes))

@@ -24,6 +24,7 @@ import numpy as np
 
 from coadapt.errors import ImpossibleObservation
 from coadapt.logs.sessions import Sessions, sessions_from_arrays
+from coadapt.pytrees import join_static, split_static
 
 
 class HumanPolicy(NamedTuple):
@@ -79,34 +80,6 @@ class Rollout(NamedTuple):
     final_state: jax.Array
     discounted_return: jax.Array
     impossible: jax.Array
-
-
-def _is_array(leaf) -> bool:
-    return isinstance(leaf, (jax.Array, np.ndarray, np.generic))
-
-
-def split_static(tree):
-    """``(arrays, static)``: a pytree's array leaves, and a hashable rest to key compilation on.
-
-    ``static`` holds the tree structure and the leaves that are not arrays (functions,
-    Python numbers), with ``None`` where an array goes; `join_static` rebuilds the tree.
-
-    Example:
-      >>> import jax.numpy as jnp
-      >>> arrays, static = split_static((jnp.zeros(2), abs))
-      >>> len(arrays), static == split_static((jnp.ones(2), abs))[1]
-      (1, True)
-    """
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    arrays = [leaf for leaf in leaves if _is_array(leaf)]
-    return arrays, (treedef, tuple(None if _is_array(leaf) else leaf for leaf in leaves))
-
-
-def join_static(arrays, static):
-    """The pytree `split_static` took apart."""
-    treedef, rest = static
-    it = iter(arrays)
-    return jax.tree_util.tree_unflatten(treedef, [next(it) if leaf is None else leaf for leaf in rest])
 
 
 def _keep_live(live, new, old):
