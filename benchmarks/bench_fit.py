@@ -7,6 +7,7 @@ Rao-Blackwellised alpha draws, log-likelihood, InferenceData; compilation includ
 * `fit` with NUTS, 4 chains x 1000 draws after 1000 warmup (the default collapsed model),
   with R-hat max and bulk ESS min over every posterior variable (all participants'
   alphas included) and the number of divergences;
+* the same `fit` again in the same process (seed 2): the compiled sampler is reused;
 * `fit` with SVI (3000 steps, 4000 draws from the guide);
 * the straightforward model (explicit alpha_i, one likelihood term per step,
   ``collapse=False``) at 1,000 participants, in the same run, as the reference;
@@ -88,6 +89,9 @@ def main(argv=None):
         t = time.perf_counter()
         post = fit(logs, task, progress=False, seed=1)
         record("collapsed", n, "nuts", time.perf_counter() - t, post)
+        t = time.perf_counter()  # the same shapes again: the compiled sampler is reused
+        post = fit(logs, task, progress=False, seed=2)
+        record("collapsed, 2nd call", n, "nuts", time.perf_counter() - t, post)
         if not args.no_svi:
             t = time.perf_counter()
             post = fit(logs, task, method="svi", progress=False, seed=1)

@@ -78,6 +78,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("coadapt: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader stopped reading (`coadapt summary post.nc | head`)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except Exception as e:  # noqa: BLE001 - the one place that turns errors into exit codes
         from coadapt.errors import InputError
 

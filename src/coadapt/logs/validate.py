@@ -3,6 +3,10 @@
 Every problem is collected, not just the first, as one line
 ``FILE:ROW: column 'NAME': what is wrong``; see `coadapt.logs._formats` for how rows are
 numbered. `validate_logs` returns the lines; `read_logs` raises them as one `LogError`.
+
+When the task gives a validity table (its ``valid`` attribute, bool ``[X, R, H]``), a row
+whose joint action is invalid in its state is refused too: on the ``human_action`` column
+when no robot action makes the human's valid there, else on the ``robot_action`` column.
 """
 
 from __future__ import annotations
@@ -11,6 +15,8 @@ import math
 import numbers
 import re
 from typing import NamedTuple
+
+import numpy as np
 
 from coadapt.errors import InputError
 from coadapt.logs import _formats
@@ -116,7 +122,7 @@ def check(paths, task) -> tuple[list[Record], list[str]]:
         table, file_problems = _formats.load(path)
         found: list[tuple[int, str]] = [(0, p) for p in file_problems]
         if table is not None:
-            table_records, table_problems, session_rows = _check_table(table, task.name, vocab)
+            table_records, table_problems, session_rows = _check_table(table, task.name, vocab, _validity(task))
             found += table_problems
             for session, row in session_rows.items():
                 if session in first_file:
@@ -138,6 +144,12 @@ def require_task(task):
     if isinstance(task, str):
         raise TypeError(f"expected a Task (e.g. coadapt.tasks.get_task({task!r})), got the name {task!r}")
     return task
+
+
+def _validity(task):
+    """The task's joint validity table as bool ``[X, R, H]``, or None (every joint action valid)."""
+    valid = getattr(task, "valid", None)
+    return None if valid is None else np.asarray(valid, dtype=bool)
 
 
 class _Vocab:
@@ -226,8 +238,30 @@ def _parse_cell(column: str, raw, vocab: dict, task_name: str) -> tuple:
     return text, None
 
 
-def _check_table(table: _formats.RawTable, task_name: str, vocab: dict):
-    """Check one file. Returns (records, [(row, problem)], {session: first row})."""
+def _invalid_joint_actions(path, rows, values, vocab, task_name, valid) -> list[tuple[int, str]]:
+    """``[(row, problem)]`` for the rows whose joint action ``valid [X, R, H]`` refuses."""
+    found = []
+    names = {column: vocab[column].labels for column in LABEL_COLUMNS}
+    for i, (x, r, h) in enumerate(zip(values["state"], values["robot_action"], values["human_action"])):
+        if x is _BAD or r is _BAD or h is _BAD or valid[x, r, h]:
+            continue
+        state, robot, human = names["state"][x], names["robot_action"][r], names["human_action"][h]
+        if not valid[x, :, h].any():
+            ok = [names["human_action"][a] for a in np.flatnonzero(valid[x].any(axis=0))]
+            message = f"column 'human_action': action {_show(human)} is invalid in state {_show(state)}"
+        else:
+            ok = [names["robot_action"][a] for a in np.flatnonzero(valid[x, :, h])]
+            message = f"column 'robot_action': action {_show(robot)} is invalid in state {_show(state)} with human action {_show(human)}"
+        valid_here = ", ".join(ok) or "none"
+        found.append((rows[i], f"{path}:{rows[i]}: {message} for task {task_name} (valid there: {valid_here})"))
+    return found
+
+
+def _check_table(table: _formats.RawTable, task_name: str, vocab: dict, valid=None):
+    """Check one file. Returns (records, [(row, problem)], {session: first row}).
+
+    ``valid``: the task's joint validity table ``[X, R, H]``, or None when all are valid.
+    """
     path = table.path
     problems: list[tuple[int, str]] = []
     header = f"{path}:{table.header_row}" if table.header_row is not None else path
@@ -261,6 +295,8 @@ def _check_table(table: _formats.RawTable, task_name: str, vocab: dict):
                 out[i] = _BAD
                 problems.append((rows[i], f"{path}:{rows[i]}: column {column!r}: {error}"))
         values[column] = out
+    if valid is not None and all(column in values for column in LABEL_COLUMNS):
+        problems += _invalid_joint_actions(path, rows, values, vocab, task_name, valid)
 
     # Group by session (rows whose session id could be read).
     by_session: dict[str, list[int]] = {}

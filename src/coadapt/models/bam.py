@@ -200,6 +200,7 @@ def features(sessions, task, k: int = 3, preferred_mode=None) -> Features:
       >>> f.robot_mode_action.tolist()   # no history: the preferred mode (goal2 = ccw)
       [[1, 0, 0]]
     """
+    task.require_modes("BAM")
     if preferred_mode is None:
         preferred_mode = task.preferred_mode
     preferred = np.broadcast_to(np.asarray(preferred_mode, np.int32), (sessions.num_participants,))

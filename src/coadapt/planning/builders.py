@@ -192,6 +192,7 @@ def bam_momdp(task, k: int = 3, alpha_grid=bam.DEFAULT_ALPHA_GRID, eps: float = 
       >>> m.num_states, m.num_actions, m.num_branches, m.num_hidden
       (541, 2, 2, 5)
     """
+    task.require_modes("BAM")
     world, hm, rm, successor = _enumerate(task, int(k))
     num_h = len(task.human_actions)
     alpha = jnp.asarray(alpha_grid, jnp.float32)

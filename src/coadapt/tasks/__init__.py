@@ -10,3 +10,6 @@ __all__ += ["HumanPolicy", "RobotPolicy", "Rollout", "rollout", "simulate", "tas
 from coadapt.tasks.robots import fixed_robot, follow_robot
 
 __all__ += ["fixed_robot", "follow_robot"]
+from coadapt.tasks.drill import Demonstrations, joint_sequence, place_and_drill, simulate_demonstrations
+
+__all__ += ["Demonstrations", "joint_sequence", "place_and_drill", "simulate_demonstrations"]

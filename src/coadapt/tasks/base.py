@@ -2,7 +2,8 @@
 
 Letters: X world states, R robot actions, H human actions, M modes.
 A *mode* is a deterministic policy that gives one human action and one robot
-action in each state (BAM paper, Sec. III).
+action in each state (BAM paper, Sec. III). A task without modes (place-and-drill)
+has ``modes = ()``, mode tables of shape ``[0, X]`` and ``preferred_mode = -1``.
 """
 
 from __future__ import annotations
@@ -27,10 +28,14 @@ class Task(NamedTuple):
       human_mode_action: int ``[M, X]`` the human action of each mode.
       robot_mode_action: int ``[M, X]`` the robot action of each mode.
       start_state: index of the state sessions start in.
-      preferred_mode: index of the humans' default (stated) preferred mode.
+      preferred_mode: index of the humans' default (stated) preferred mode; -1 when
+        the task has no modes.
       discount: discount factor for planning.
       max_steps: step limit of a simulated session.
       goals: ``((name, state), ...)`` the named goal states, for reports.
+      valid: optional bool ``[X, R, H]``: which joint actions are valid in each state
+        (``None``: all are). Log readers refuse a row whose joint action is invalid;
+        planning sees invalid actions only through ``next_state`` and ``reward``.
     """
 
     name: str
@@ -48,6 +53,7 @@ class Task(NamedTuple):
     discount: float
     max_steps: int
     goals: tuple = ()
+    valid: np.ndarray | None = None
 
     def goal_state(self, name: str) -> int:
         for goal, state in self.goals:
@@ -60,6 +66,13 @@ class Task(NamedTuple):
         return len(self.state_labels)
 
     @property
+    def joint_valid(self) -> np.ndarray:
+        """bool ``[X, R, H]``: `valid`, or all True when the task gives no table."""
+        if self.valid is not None:
+            return np.asarray(self.valid, dtype=bool)
+        return np.ones(np.shape(self.next_state), dtype=bool)
+
+    @property
     def human_action_mode(self) -> np.ndarray:
         """int ``[X, H]``: the first mode whose human action this is, or -1."""
         return _action_mode(self.human_mode_action, len(self.human_actions))
@@ -69,7 +82,24 @@ class Task(NamedTuple):
         """int ``[X, R]``: the first mode whose robot action this is, or -1."""
         return _action_mode(self.robot_mode_action, len(self.robot_actions))
 
+    def require_modes(self, what: str = "this model") -> None:
+        """Raise a clear `coadapt.errors.InputError` when the task has no modes (e.g. place-and-drill).
+
+        Example:
+          >>> from coadapt.tasks import get_task
+          >>> get_task("place-and-drill").require_modes("BAM")
+          Traceback (most recent call last):
+          ...
+          coadapt.errors.InputError: task place-and-drill has no modes: BAM does not apply to it
+        """
+        if not self.modes:
+            from coadapt.errors import InputError
+
+            raise InputError(f"task {self.name} has no modes: {what} does not apply to it")
+
     def mode_index(self, name: str) -> int:
+        if not self.modes:
+            raise ValueError(f"task {self.name} has no modes (asked for mode {name!r})")
         if name not in self.modes:
             raise ValueError(f"unknown mode {name!r} for task {self.name} (expected one of: {', '.join(self.modes)})")
         return self.modes.index(name)
@@ -92,7 +122,8 @@ def register_task(name: str, factory: Callable[..., Task]) -> None:
 
 
 def task_names() -> list[str]:
-    return sorted(_REGISTRY)
+    """Registered task names, in the order they were registered (the default task first)."""
+    return list(_REGISTRY)
 
 
 def get_task(name: str, **params) -> Task:
