@@ -18,7 +18,7 @@ import numpy as np
 
 from coadapt.errors import ConvergenceWarning, InputError
 from coadapt.inference import idata as idata_mod
-from coadapt.inference.runners import latent_site_names, run_nuts, run_svi
+from coadapt.inference.runners import Draws, latent_site_names, run_nuts, run_svi
 from coadapt.pytrees import join_static, split_static
 from coadapt.inference.summary import convergence, summary
 from coadapt.models.registry import get_model
@@ -174,10 +174,8 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
 
 def _sample(spec, data, opts, run, key, progress):
     """Run the sampler on the model's latent sites (none left: the "exact" path)."""
-    from coadapt.inference.runners import Draws
-
     arrays, static = split_static(data)
-    model = _model_of(spec)
+    model = spec.numpyro_model
     if not latent_site_names(lambda a: model(join_static(a, static), **opts), arrays):
         return Draws({}, {}, np.zeros(0), "exact")
     label = f"{spec.name} {run['method']}"
@@ -186,10 +184,6 @@ def _sample(spec, data, opts, run, key, progress):
                         progress=progress, target_accept_prob=run["target_accept_prob"], label=label)
     return run_svi(model, key, data, options=opts, steps=run["svi_steps"], learning_rate=run["learning_rate"],
                    draws=run["draws"], progress=progress, label=label)
-
-
-def _model_of(spec):
-    return spec.numpyro_model
 
 
 def _prior(spec, data, opts, key, num, names):

@@ -198,7 +198,7 @@ _PROGRAMS: dict = {}
 _MAX_PROGRAMS = 32
 
 
-def _program(kind, factory, key):
+def _program(factory, key):
     if key not in _PROGRAMS:
         if len(_PROGRAMS) >= _MAX_PROGRAMS:  # drop the oldest: the cache must not grow without bound
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
@@ -235,7 +235,7 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
     method = chain_method(chains)
     settings = dict(chains=chains, warmup=warmup, method=method, target_accept_prob=float(target_accept_prob),
                     dense_mass=bool(dense_mass), max_tree_depth=int(max_tree_depth))
-    prog = _program("nuts", lambda: _NutsProgram(model, static, opts, **settings),
+    prog = _program(lambda: _NutsProgram(model, static, opts, **settings),
                     ("nuts", model, static, opts, tuple(sorted(settings.items()))))
     keys = jax.random.split(key, chains)
     state, valid = prog.init(keys, arrays)
@@ -315,7 +315,7 @@ def run_svi(model, key, data, *, options: dict | None = None, steps: int = 3000,
     arrays, static = split_static(data)
     opts = freeze(options)
     settings = dict(steps=int(steps), learning_rate=float(learning_rate), num_draws=int(draws))
-    prog = _program("svi", lambda: _SviProgram(model, static, opts, **settings),
+    prog = _program(lambda: _SviProgram(model, static, opts, **settings),
                     ("svi", model, static, opts, tuple(sorted(settings.items()))))
     key_init, key_draw = jax.random.split(key)
     state = prog.init(key_init, arrays)
