@@ -1,0 +1,337 @@
+"""Human types as a Bayesian mixture of first-order Markov chains (thesis Sec. 5.4, Bayesian).
+
+The generative model behind `coadapt.models.types_em`'s hard EM, with priors and every
+participant's type integrated out exactly (building blocks; not registered yet):
+
+* ``weights ~ Dirichlet(weight_concentration * 1_K)``;
+* for each type ``k``: ``start[k] ~ Dirichlet(concentration * 1_V)`` and, for each token ``u``,
+  ``transition[k, u] ~ Dirichlet(concentration * 1_V)``;
+* participant ``i`` has one type ``z_i ~ Categorical(weights)`` shared by all their sequences,
+  and their counts (`coadapt.models.types_data.JointCounts`) follow type ``z_i``'s chain.
+
+``z_i`` is marginalised by hand, ``log p(counts_i | theta) = logsumexp_k(log w_k + log
+p(counts_i | type k))`` (no enumeration, no funsor), with the per-type likelihood the one
+`coadapt.models.types_em.type_log_likelihood` defines. This per-participant value is also the
+registry's log-likelihood contract (`participant_log_likelihood`): participant-level latent
+variables (the type) integrated out given the population draw.
+
+Label switching: the posterior is invariant to permuting the ``K`` types, so chains (and even
+draws within one chain) may label them differently. `relabel` permutes the types of every
+draw to best match a reference (see its docstring); summaries that depend on labels
+(``weights``, a type's chain, `type_probabilities`) should be read after it.
+
+Initialisation: started at random, a NUTS chain is often trapped in the *empty-type* mode
+(one type explains everyone, ``weights ~ (0.95, 0.05)``, the other type's chain sitting in
+its prior; on the tests' 18-participant data 3 of 6 seeds put a chain there, its potential
+energy ~160 nats above the right mode's). Moving a participant to the empty type needs its
+whole chain to fit them first, so the chain never leaves. `initial_params` starts every chain
+near the hard-EM fit instead (types permuted at random per chain, probabilities mixed with a
+random Dirichlet draw so the chains start apart); pass it as ``MCMC.run(init_params=...)``.
+
+Letters: C chains, D draws, P participants, K types, V tokens.
+"""
+
+from __future__ import annotations
+
+import itertools
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+
+from coadapt.errors import InputError
+from coadapt.models.types_data import JointCounts
+from coadapt.models.types_em import hard_em, type_log_likelihood
+
+SITES = ("weights", "start", "transition")
+"""The sites of `mixture_model`; in draws each has the draw axis first, then the type axis."""
+
+MAX_EXACT_TYPES = 4
+"""`relabel` searches all ``K!`` permutations up to this ``K``, greedily above it."""
+
+
+# --- the numpyro model --------------------------------------------------------------------
+
+
+def mixture_model(counts: JointCounts, *, num_types: int, concentration: float = 1.0,
+                  weight_concentration: float = 1.0) -> None:
+    """A numpyro model of ``counts`` as a mixture of ``num_types`` Markov chains.
+
+    Sites: ``weights [K]``, ``start [K, V]`` (plate ``"type"``), ``transition [K, V, V]``
+    (plates ``"type"`` and ``"token"``), and the factor ``"obs"``: the sum over participants
+    of the log-likelihood with each participant's type summed out.
+
+    Args:
+      counts: `JointCounts` (``P`` participants, ``V`` tokens).
+      num_types: K.
+      concentration: the symmetric Dirichlet concentration of every start distribution and
+        every transition row.
+      weight_concentration: the symmetric Dirichlet concentration of the mixing weights.
+
+    Example:
+      >>> from numpyro.infer import MCMC, NUTS
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[0, 1, 0, 1], [1, 1, 1, 1]], [[True] * 4] * 2, [0, 1], 2, 2)
+      >>> mcmc = MCMC(NUTS(mixture_model), num_warmup=20, num_samples=10, progress_bar=False)
+      >>> mcmc.run(jax.random.PRNGKey(0), c, num_types=2)
+      >>> {k: v.shape for k, v in sorted(mcmc.get_samples().items())}
+      {'start': (10, 2, 2), 'transition': (10, 2, 2, 2), 'weights': (10, 2)}
+    """
+    num_tokens = counts.num_tokens
+    weights = numpyro.sample("weights", dist.Dirichlet(jnp.full((num_types,), float(weight_concentration))))
+    with numpyro.plate("type", num_types, dim=-1):
+        start = numpyro.sample("start", dist.Dirichlet(jnp.full((num_tokens,), float(concentration))))
+    with numpyro.plate("type", num_types, dim=-2), numpyro.plate("token", num_tokens, dim=-1):
+        transition = numpyro.sample("transition", dist.Dirichlet(jnp.full((num_tokens,), float(concentration))))
+    cs, ct = jnp.asarray(counts.start), jnp.asarray(counts.transitions)
+    numpyro.factor("obs", jnp.sum(_marginal(cs, ct, weights, start, transition)))
+
+
+def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed=0, restarts: int = 20,
+                   jitter: float = 0.1) -> dict:
+    """Unconstrained starting points of `mixture_model` for ``num_chains`` chains, near hard EM.
+
+    One `coadapt.models.types_em.hard_em` fit (``restarts`` restarts); for chain ``c`` its
+    types are permuted at random and every probability vector ``p`` becomes
+    ``(1 - jitter) p + jitter q`` with ``q`` a flat-Dirichlet draw (so every start is strictly
+    inside the simplex, empty EM types included, and the chains start apart).
+
+    Args:
+      counts: `JointCounts`.
+      num_types: K.
+      num_chains: C.
+      seed: an int seed (for the EM fit and the jitter).
+      restarts: hard-EM restarts.
+      jitter: in ``(0, 1]``; the weight of the random draw.
+
+    Returns:
+      ``weights [C, K-1]``, ``start [C, K, V-1]``, ``transition [C, K, V, V-1]``: the sites in
+      numpyro's unconstrained (stick-breaking) space, for ``MCMC.run(key, ..., init_params=...)``
+      with ``num_chains=C`` (one chain: pass ``{k: v[0] ...}``).
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[0, 1, 0, 1], [1, 1, 1, 1]], [[True] * 4] * 2, [0, 1], 2, 2)
+      >>> {k: v.shape for k, v in sorted(initial_params(c, 2, 3).items())}
+      {'start': (3, 2, 1), 'transition': (3, 2, 2, 1), 'weights': (3, 1)}
+    """
+    if not 0 < jitter <= 1:
+        raise InputError(f"jitter must be in (0, 1], got {jitter}")
+    if num_chains < 1:
+        raise InputError(f"num_chains must be >= 1, got {num_chains}")
+    fit = hard_em(counts, num_types, seed=seed, restarts=restarts)
+    rng = np.random.default_rng(seed)
+    centre = {"weights": np.asarray(fit.weights, np.float64), "start": np.asarray(fit.start, np.float64),
+              "transition": np.asarray(fit.transition, np.float64)}
+    chains = {k: [] for k in SITES}
+    for _ in range(num_chains):
+        order = rng.permutation(num_types)
+        for name in SITES:
+            p = centre[name][order]
+            q = rng.dirichlet(np.ones(p.shape[-1]), p.shape[:-1])
+            p = (1 - jitter) * p + jitter * q
+            chains[name].append(p / p.sum(axis=-1, keepdims=True))
+    to_unconstrained = dist.biject_to(dist.constraints.simplex).inv
+    return {k: to_unconstrained(jnp.asarray(np.stack(v), jnp.result_type(float))) for k, v in chains.items()}
+
+
+# --- per-draw quantities ------------------------------------------------------------------
+
+
+def participant_log_likelihood(counts: JointCounts, draws: dict) -> jax.Array:
+    """``log sum_k w_k p(counts_i | type k)`` for every draw and participant: ``[D, P]``.
+
+    The registry's contract: participant ``i``'s data given population draw ``d``, with
+    their type integrated out against ``weights``.
+
+    Args:
+      counts: `JointCounts`.
+      draws: ``weights [D, K]``, ``start [D, K, V]``, ``transition [D, K, V, V]``.
+
+    Returns:
+      ``[D, P]`` log-likelihoods.
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[0, 1]], [[True, True]], [0], 1, 2)
+      >>> draws = {"weights": jnp.array([[0.5, 0.5]]), "start": jnp.full((1, 2, 2), 0.5),
+      ...          "transition": jnp.array([[[[0.5, 0.5]] * 2, [[0.1, 0.9]] * 2]])}
+      >>> round(float(participant_log_likelihood(c, draws)[0, 0]), 4)   # log(.5 * (.5 * .5 + .5 * .9))
+      -1.0498
+    """
+    w, s, t = _draws(draws, counts)
+    return _per_draw_marginal(jnp.asarray(counts.start), jnp.asarray(counts.transitions), w, s, t)
+
+
+def type_probabilities(counts: JointCounts, draws: dict) -> jax.Array:
+    """``p(type k | counts_i, draw d)`` for every draw, participant and type: ``[D, P, K]``.
+
+    Each ``[d, i]`` row sums to 1 (``softmax_k(log w_k + log p(counts_i | type k))``).
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[0, 1]], [[True, True]], [0], 1, 2)
+      >>> draws = {"weights": jnp.array([[0.5, 0.5]]), "start": jnp.full((1, 2, 2), 0.5),
+      ...          "transition": jnp.array([[[[0.5, 0.5]] * 2, [[0.1, 0.9]] * 2]])}
+      >>> np.asarray(type_probabilities(c, draws)[0, 0], dtype=float).round(4).tolist()   # .5 : .9
+      [0.3571, 0.6429]
+    """
+    w, s, t = _draws(draws, counts)
+    return _per_draw_probabilities(jnp.asarray(counts.start), jnp.asarray(counts.transitions), w, s, t)
+
+
+# --- label switching ----------------------------------------------------------------------
+
+
+def relabel(draws: dict, reference: dict | None = None, *, counts: JointCounts | None = None,
+            iterations: int = 10) -> dict:
+    """Permute the ``K`` types of every draw to best match a reference labelling.
+
+    Every type of a draw is described by a feature vector, and each draw gets the
+    permutation of its types minimising the summed squared distance between its types'
+    features and the reference's (``K!`` permutations searched for ``K <= 4``, otherwise a
+    greedy matching of the closest pairs first):
+
+    * with ``counts``: the type's column of `type_probabilities` (``[P]``: which participants
+      the type explains). Minimising the distance is maximising the agreement
+      ``sum_{i,k} q_ref[i, k] q_d[i, perm(k)]``, and it depends only on what the data
+      determine (recommended);
+    * without: the type's square-root start and transition probabilities (``[V + V^2]``, a
+      Hellinger embedding of its chain).
+
+    The reference is ``reference`` if given (one draw's sites without the draw axis, e.g. a
+    hard-EM fit's ``weights``, ``start``, ``transition``); otherwise the first draw, then the
+    mean of the relabelled features, re-matched until no permutation changes (at most
+    ``iterations`` rounds; a Stephens-style fixed point). Permuting one draw never changes
+    its likelihood or any label-invariant quantity.
+
+    Args:
+      draws: ``weights [D, K]``, ``start [D, K, V]``, ``transition [D, K, V, V]`` (other sites
+        are passed through unchanged).
+      reference: optional ``weights [K]``, ``start [K, V]``, ``transition [K, V, V]``.
+      counts: optional `JointCounts` (match on type probabilities, see above).
+      iterations: the most re-matching rounds without ``reference``.
+
+    Returns:
+      The draws with every type site permuted consistently along its type axis.
+
+    Example:
+      >>> t = jnp.array([[[0.9, 0.1], [0.9, 0.1]], [[0.1, 0.9], [0.1, 0.9]]])
+      >>> draws = {"weights": jnp.array([[0.3, 0.7], [0.7, 0.3]]), "start": jnp.full((2, 2, 2), 0.5),
+      ...          "transition": jnp.stack([t, t[::-1]])}
+      >>> np.asarray(relabel(draws)["weights"], dtype=float).round(2).tolist()
+      [[0.3, 0.7], [0.3, 0.7]]
+    """
+    w, s, t = _draws(draws, counts)
+    features = _features(w, s, t, counts)  # [D, K, F]
+    if reference is not None:
+        ref = _features(*(jnp.asarray(reference[k])[None] for k in SITES), counts)[0]
+        perm = _match(features, ref)
+    else:
+        perm = _match(features, features[0])
+        for _ in range(iterations):
+            ref = jnp.mean(_permute(features, perm), axis=0)
+            new = _match(features, ref)
+            if bool(jnp.all(new == perm)):
+                break
+            perm = new
+    out = dict(draws)
+    for name in SITES:
+        out[name] = _permute(jnp.asarray(draws[name]), perm)
+    return out
+
+
+def permutations(num_types: int) -> np.ndarray:
+    """All ``K!`` permutations of ``0 .. K-1``, int32 ``[K!, K]`` (identity first)."""
+    return np.array(list(itertools.permutations(range(num_types))), dtype=np.int32).reshape(-1, num_types)
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+
+def _type_ll(cs, ct, start, transition):
+    """``[P, K]`` log p(counts | type), probabilities kept away from zero before the log."""
+    tiny = jnp.finfo(start.dtype).tiny
+    c = JointCounts(start=cs, transitions=ct, sequences=None, num_tokens=int(cs.shape[-1]))
+    return type_log_likelihood(c, jnp.maximum(start, tiny), jnp.maximum(transition, tiny))
+
+
+def _scores(cs, ct, weights, start, transition):
+    """``[P, K]`` log w_k + log p(counts_i | type k)."""
+    log_w = jnp.log(jnp.maximum(weights, jnp.finfo(weights.dtype).tiny))
+    return log_w + _type_ll(cs, ct, start, transition)
+
+
+def _marginal(cs, ct, weights, start, transition):
+    return jax.nn.logsumexp(_scores(cs, ct, weights, start, transition), axis=-1)
+
+
+@jax.jit
+def _per_draw_marginal(cs, ct, weights, start, transition):
+    return jax.vmap(partial(_marginal, cs, ct))(weights, start, transition)
+
+
+@jax.jit
+def _per_draw_probabilities(cs, ct, weights, start, transition):
+    return jax.vmap(lambda w, s, t: jax.nn.softmax(_scores(cs, ct, w, s, t), axis=-1))(weights, start, transition)
+
+
+def _draws(draws, counts):
+    missing = [k for k in SITES if k not in draws]
+    if missing:
+        raise InputError(f"draws lack the site(s) {', '.join(missing)}")
+    w, s, t = (jnp.asarray(draws[k]) for k in SITES)
+    if w.ndim != 2 or s.ndim != 3 or t.ndim != 4 or not (w.shape == s.shape[:2] == t.shape[:2]) \
+            or t.shape[2:] != (s.shape[2], s.shape[2]):
+        raise InputError(f"draws must be weights [D, K], start [D, K, V], transition [D, K, V, V]; got "
+                         f"{w.shape}, {s.shape}, {t.shape}")
+    if counts is not None and s.shape[2] != counts.num_tokens:
+        raise InputError(f"draws have V = {s.shape[2]} tokens, counts {counts.num_tokens}")
+    return w, s, t
+
+
+def _features(weights, start, transition, counts):
+    """``[D, K, F]`` per-type features for matching (see `relabel`)."""
+    if counts is not None:
+        q = _per_draw_probabilities(jnp.asarray(counts.start), jnp.asarray(counts.transitions),
+                                    weights, start, transition)  # [D, P, K]
+        return jnp.swapaxes(q, 1, 2)
+    d, k = start.shape[:2]
+    return jnp.sqrt(jnp.concatenate([start.reshape(d, k, -1), transition.reshape(d, k, -1)], axis=-1))
+
+
+def _match(features, ref):
+    """int32 ``[D, K]``: for each draw, ``perm[k]`` = the draw's type that becomes type ``k``."""
+    cost = jnp.sum((ref[None, :, None, :] - features[:, None, :, :]) ** 2, axis=-1)  # [D, K(ref), K(draw)]
+    num_types = ref.shape[0]
+    if num_types <= MAX_EXACT_TYPES:
+        perms = jnp.asarray(permutations(num_types))  # [M, K]
+        total = jnp.sum(cost[:, jnp.arange(num_types), perms], axis=-1)  # [D, M]
+        return perms[jnp.argmin(total, axis=1)]
+    return _greedy(cost)
+
+
+def _greedy(cost):
+    """Greedy matching: repeatedly pair the closest (reference type, draw type) left."""
+    d, k, _ = cost.shape
+    perm = jnp.zeros((d, k), jnp.int32)
+    free_ref = jnp.ones((d, k), bool)
+    free_draw = jnp.ones((d, k), bool)
+    rows = jnp.arange(d)
+    for _ in range(k):
+        masked = jnp.where(free_ref[:, :, None] & free_draw[:, None, :], cost, jnp.inf)
+        flat = jnp.argmin(masked.reshape(d, -1), axis=1)
+        r, c = flat // k, flat % k
+        perm = perm.at[rows, r].set(c.astype(jnp.int32))
+        free_ref = free_ref.at[rows, r].set(False)
+        free_draw = free_draw.at[rows, c].set(False)
+    return perm
+
+
+def _permute(x, perm):
+    """``x[d, perm[d, k], ...]`` for every draw ``d`` and type ``k`` (type axis 1)."""
+    index = perm.reshape(perm.shape + (1,) * (x.ndim - 2))
+    return jnp.take_along_axis(x, jnp.broadcast_to(index, perm.shape + x.shape[2:]), axis=1)
