@@ -41,11 +41,12 @@ def read_logs(paths, task):
 
 def alpha_grid(text, option: str = "--alpha-grid") -> tuple:
     """Parse an alpha grid: increasing, distinct values in [0, 1]; None gives the paper's grid."""
-    if text is None:
-        from coadapt.models.bam import DEFAULT_ALPHA_GRID
+    from coadapt.models.bam import DEFAULT_ALPHA_GRID, check_alpha_grid
 
+    if text is None:
         return tuple(DEFAULT_ALPHA_GRID)
     grid = floats(text, option)
-    if any(not 0.0 <= g <= 1.0 for g in grid) or list(grid) != sorted(set(grid)):
-        raise UsageError(f"{option} {text!r}: increasing values in [0, 1] expected")
+    problem = check_alpha_grid(grid)
+    if problem:
+        raise UsageError(f"{option} {text!r}: {problem}")
     return grid

@@ -14,6 +14,8 @@ import warnings
 from coadapt.cli._common import UsageError, log as _log, read_logs as _read_logs, task_of as _task
 
 SHOWN_PARTICIPANTS = 30
+SPELLING = {"chains": "--chains", "warmup": "--warmup", "target_accept_prob": "--target-accept",
+            "svi_steps": "--svi-steps", "learning_rate": "--learning-rate"}
 
 
 def _dashed(name: str) -> str:
@@ -71,10 +73,10 @@ def cmd_fit(args) -> int:
     options = {opt.name: getattr(args, f"opt_{opt.name}") for opt in spec.options
                if opt.cli and getattr(args, f"opt_{opt.name}") is not None}
     try:
-        settings(args.method, **sampler)
+        settings(args.method, **sampler, spell=SPELLING)
         spec.resolve(options)
     except InputError as e:
-        raise UsageError(str(e).replace("_", "-") if "only option" in str(e) else str(e)) from None
+        raise UsageError(str(e)) from None
     task = _task(args)
     sessions = _read_logs(args.logs, task)
     _log(args, f"read {sessions.num_sessions} sessions of {sessions.num_participants} participants; "

@@ -37,11 +37,12 @@ def _positive_int(name, value):
 
 
 def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, target_accept_prob=None, svi_steps=None,
-             learning_rate=None) -> dict:
+             learning_rate=None, spell=None) -> dict:
     """The sampler settings, checked: MCMC-only options are refused for SVI and the reverse.
 
     ``draws`` is the number of posterior draws per chain for NUTS (default 1000) and the
-    number of draws from the fitted guide for SVI (default 4000).
+    number of draws from the fitted guide for SVI (default 4000). ``spell`` maps option names
+    to the caller's spelling in messages (the command line's ``--svi-steps``).
 
     Example:
       >>> settings("svi", draws=1000)["draws"]
@@ -51,7 +52,8 @@ def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, targ
         raise InputError(f"method={method!r}: expected one of {', '.join(METHODS)}")
     given = {"chains": chains, "warmup": warmup, "target_accept_prob": target_accept_prob, "svi_steps": svi_steps,
              "learning_rate": learning_rate}
-    wrong = [name for name in (MCMC_ONLY if method == "svi" else SVI_ONLY) if given[name] is not None]
+    spell = spell or {}
+    wrong = [spell.get(name, name) for name in (MCMC_ONLY if method == "svi" else SVI_ONLY) if given[name] is not None]
     if wrong:
         raise InputError(f"{', '.join(wrong)}: {'MCMC' if method == 'svi' else 'SVI'}-only option(s), "
                          f"not used by method={method!r}")
@@ -144,7 +146,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         raise RuntimeError("internal error: a non-finite participant log-likelihood; please report with the seed and data")
     steps_ll = None
     if spec.step_log_likelihood is not None and step_log_likelihood is not False:
-        num_steps = int(np.asarray(getattr(getattr(data, "steps", None), "mask", np.zeros(0))).sum())
+        num_steps = int(np.asarray(sessions.mask).sum())
         if step_log_likelihood is True or num * num_steps <= STEP_LOG_LIKELIHOOD_LIMIT:
             steps_ll = np.asarray(spec.step_log_likelihood(data, flat, **opts)).reshape(shape + (-1,))
 

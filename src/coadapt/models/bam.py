@@ -28,6 +28,19 @@ DEFAULT_ALPHA_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 """The BAM paper's discrete adaptability values: the planner's default grid and the ``grid`` prior's."""
 
 
+def check_alpha_grid(grid) -> str | None:
+    """What is wrong with an alpha grid (None when nothing): increasing, distinct values in [0, 1].
+
+    Example:
+      >>> check_alpha_grid((0.0, 1.5))
+      'increasing values in [0, 1] expected'
+    """
+    g = list(grid)
+    if not g or any(not 0.0 <= v <= 1.0 for v in g) or g != sorted(set(g)):
+        return "increasing values in [0, 1] expected"
+    return None
+
+
 def action_probs(alpha, eps, human_mode_action, robot_mode_action, num_actions: int):
     """BAM's distribution over the human's actions.
 

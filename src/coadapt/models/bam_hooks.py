@@ -46,13 +46,6 @@ class BamData(NamedTuple):
     grid_log_prior: jax.Array
 
 
-def _check_grid(grid) -> str | None:
-    g = list(grid)
-    if not g or any(not 0.0 <= v <= 1.0 for v in g) or g != sorted(set(g)):
-        return "increasing values in [0, 1] expected"
-    return None
-
-
 def _parse_grid(text: str) -> tuple:
     return tuple(float(v) for v in text.split(","))
 
@@ -67,7 +60,7 @@ OPTIONS = (
     Option("alpha_prior", "hierarchical", "prior on each alpha_i: a Beta population, independent uniforms, or the grid",
            choices=bm.ALPHA_PRIORS),
     Option("alpha_grid", tuple(bam.DEFAULT_ALPHA_GRID), "alpha values of the grid prior (comma-separated)",
-           parse=_parse_grid, check=_check_grid),
+           parse=_parse_grid, check=bam.check_alpha_grid),
     Option("eps", None, "fix the noise eps (default: inferred, Beta(1, 19) prior)", parse=_parse_eps,
            check=lambda v: None if v is None or 0.0 <= float(v) <= 1.0 else "must lie in [0, 1]"),
     Option("collapse", True, "score sufficient statistics with alpha_i integrated out; False: the per-step "
