@@ -13,3 +13,6 @@ __all__ += ["fixed_robot", "follow_robot"]
 from coadapt.tasks.drill import Demonstrations, joint_sequence, place_and_drill, simulate_demonstrations
 
 __all__ += ["Demonstrations", "joint_sequence", "place_and_drill", "simulate_demonstrations"]
+from coadapt.tasks.decisions import Decisions, decision_steps, decisions
+
+__all__ += ["Decisions", "decision_steps", "decisions"]

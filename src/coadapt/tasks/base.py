@@ -36,6 +36,9 @@ class Task(NamedTuple):
       valid: optional bool ``[X, R, H]``: which joint actions are valid in each state
         (``None``: all are). Log readers refuse a row whose joint action is invalid;
         planning sees invalid actions only through ``next_state`` and ``reward``.
+      human_first: False when the two act at once (table carrying); True when the human
+        acts first in each step and the robot chooses knowing that action (place-and-drill).
+        `coadapt.tasks.decisions` builds the robot's decision states from it.
     """
 
     name: str
@@ -54,6 +57,7 @@ class Task(NamedTuple):
     max_steps: int
     goals: tuple = ()
     valid: np.ndarray | None = None
+    human_first: bool = False
 
     def goal_state(self, name: str) -> int:
         for goal, state in self.goals:

@@ -162,6 +162,7 @@ def place_and_drill(
         max_steps=int(max_steps),
         goals=(("done", GOAL),),
         valid=valid,
+        human_first=True,
     )
 
 
