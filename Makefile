@@ -10,6 +10,8 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,notebook]'
+# the Overcooked human trials (docs/human_data.md); --no-deps: its gym and pygame are never needed
+	$(BIN)/python -m pip install --quiet --no-deps overcooked-ai==1.1.0
 	touch $(STAMP)
 
 install: $(STAMP)

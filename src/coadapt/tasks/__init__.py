@@ -16,3 +16,4 @@ __all__ += ["Demonstrations", "joint_sequence", "place_and_drill", "simulate_dem
 from coadapt.tasks.decisions import Decisions, decision_steps, decisions
 
 __all__ += ["Decisions", "decision_steps", "decisions"]
+from coadapt.tasks import overcooked  # noqa: E402,F401 - registers the overcooked-<layout> tasks
