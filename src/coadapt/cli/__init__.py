@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     _simulate.add_parsers(sub, common)
     _fit.add_parsers(sub, common)
     _plan.add_parsers(sub, common)
+    from coadapt.cli import importer as _importer
+    _importer.add_parsers(sub, common)
     return parser
 
 
