@@ -1,10 +1,15 @@
-"""Robots the studies compare: Fixed, Follow, and the Mutual-adaptation (MOMDP) robot.
+"""Robots the studies compare: Fixed, Follow, the Mutual-adaptation (MOMDP) robot and the Cross-training robot.
 
 Fixed and Follow need no model of the person and live in `coadapt.tasks.robots`
-(so that lower levels can simulate with them); they are re-exported here.
+(so that lower levels can simulate with them); they are re-exported here. The
+Cross-training robot plays the policy of `coadapt.models.mental_model`; on human-first
+tasks it plays over decision states with `rollout_decisions`.
 """
 
+from coadapt.robots.cross_training import cross_training_robot
+from coadapt.robots.decision_rollout import decision_robot, decision_values, replaying_user, rollout_decisions
 from coadapt.robots.mutual import mutual_robot
 from coadapt.tasks.robots import fixed_robot, follow_robot
 
-__all__ = ["fixed_robot", "follow_robot", "mutual_robot"]
+__all__ = ["cross_training_robot", "decision_robot", "decision_values", "fixed_robot", "follow_robot", "mutual_robot",
+           "replaying_user", "rollout_decisions"]
