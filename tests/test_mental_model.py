@@ -227,7 +227,10 @@ def _policy_evaluation(d, policy, human_probs):
 
 @pytest.mark.parametrize("kind", ["efficient", "safe"])
 def test_reward_drops_as_the_user_deviates(drill, learned, kind):
-    """Thesis Fig. 5-5's shape: the cross-training robot's accumulated reward falls as eps grows from 0 to 0.5."""
+    """Thesis Fig. 5-5's shape: the cross-training robot's accumulated reward falls as eps grows from 0 to 0.5.
+
+    With random actions over all valid human actions the drop is the person's: their random waits lengthen
+    the task for any robot (a robot with the type's own policy loses exactly as much; next test)."""
     task, d = drill
     logs, _, policy = learned[kind]
     means, halves = [], []
