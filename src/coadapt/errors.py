@@ -20,3 +20,7 @@ class ImpossibleObservation(InputError):
 
 class ConvergenceWarning(UserWarning):
     """A fit whose diagnostics say its draws should not be trusted (R-hat, ESS, divergences, ELBO)."""
+
+
+class CriterionWarning(UserWarning):
+    """A model-selection criterion that may be unreliable (PSIS-LOO with Pareto k above 0.7)."""

@@ -59,7 +59,7 @@ def _sampler_arguments(p) -> None:
 
 def cmd_fit(args) -> int:
     from coadapt._atomic import atomic_path
-    from coadapt.errors import ConvergenceWarning, InputError
+    from coadapt.errors import ConvergenceWarning, CriterionWarning, InputError
     from coadapt.inference import fit, settings
     from coadapt.models import get_model
 
@@ -81,20 +81,57 @@ def cmd_fit(args) -> int:
     sessions = _read_logs(args.logs, task)
     _log(args, f"read {sessions.num_sessions} sessions of {sessions.num_participants} participants; "
                f"fitting {spec.name} by {args.method}" + "".join(f", {k}={v}" for k, v in options.items()))
+    selection = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
-        idata = fit(sessions, task, model=spec.name, method=args.method, seed=args.seed, progress=not args.quiet,
-                    **sampler, **options)
+        warnings.simplefilter("always", CriterionWarning)
+        if spec.select is None:
+            idata = fit(sessions, task, model=spec.name, method=args.method, seed=args.seed, progress=not args.quiet,
+                        **sampler, **options)
+        else:
+            selection = _fit_selected(args, spec, sessions, task, sampler, options)
+            idata = selection.best
     with atomic_path(args.out) as tmp:
         idata.to_netcdf(tmp)
-    _report(idata, args, caught)
+    if selection is not None and not args.quiet:
+        print(format_selection(selection))
+    _report(idata, args, caught, spec)
     _log(args, f"wrote {args.out}" + (f" and {args.summary}" if args.summary else ""))
     return 0
 
 
-def _report(idata, args, caught=()) -> None:
+def _fit_selected(args, spec, sessions, task, sampler, options):
+    """``fit <model>`` for a model with `HumanModel.select`: every value 1 .. --k-max, or the one given."""
+    from coadapt.inference import fit_selected
+
+    over, flag = spec.select[:2]
+    k_max = getattr(args, f"select_{flag}")
+    if over in options:
+        if k_max is not None:
+            raise UsageError(f"{_dashed(over)} fits one model, {_dashed(flag)} selects among several: give one of them")
+        values = [options.pop(over)]
+    else:
+        k_max = spec.select[2] if k_max is None else k_max
+        if k_max < 1:
+            raise UsageError(f"{_dashed(flag)} {k_max}: at least 1")
+        values = list(range(1, k_max + 1))
+    _log(args, f"{over} = {', '.join(map(str, values))}: one fit each, kept by participant PSIS-LOO")
+    return fit_selected(sessions, task, spec.name, over=over, values=values, method=args.method, seed=args.seed,
+                        progress=not args.quiet, **sampler, **options)
+
+
+def format_selection(selection) -> str:
+    """The criterion table of a model selection as text."""
+    table = selection.table.copy()
+    table["chosen"] = ["<-" if c else "" for c in table["chosen"]]
+    return (f"model selection over {selection.option} by PSIS-LOO over participants (higher elpd_loo is better; "
+            f"the smallest {selection.option} within one standard error of the best is kept):\n"
+            + table.to_string(float_format=lambda v: f"{v:.3f}"))
+
+
+def _report(idata, args, caught=(), spec=None) -> None:
     """Print the summary (stdout), write --summary JSON, and warn on stderr (even with --quiet)."""
-    from coadapt.errors import ConvergenceWarning
+    from coadapt.errors import ConvergenceWarning, CriterionWarning
     from coadapt.inference import summary, summary_json
 
     table = summary(idata)
@@ -102,12 +139,27 @@ def _report(idata, args, caught=()) -> None:
     if getattr(args, "summary", None):
         from coadapt._atomic import atomic_path
 
+        written = spec.summarize(idata) if spec is not None and spec.summarize is not None else report
         with atomic_path(args.summary) as tmp, open(tmp, "w") as f:
-            json.dump(report, f, indent=1)
+            json.dump(written, f, indent=1)
     if not getattr(args, "quiet", False) or getattr(args, "print_summary", False):
-        print(format_summary(idata, table, show_all=getattr(args, "all", False)))
+        if spec is None:
+            from coadapt.models import get_model, model_names
+
+            name = idata.posterior.attrs.get("model")
+            spec = get_model(name) if name in model_names() else None
+        headline = spec.headline if spec is not None and not getattr(args, "all", False) else ()
+        if headline:
+            other = [i for i in table.index if i.split("[")[0] not in headline]
+            shown_table = table.drop(index=other)
+        else:
+            other, shown_table = [], table
+        print(format_summary(idata, shown_table, show_all=getattr(args, "all", False)))
+        if other:
+            print(f"({len(other)} rows of {', '.join(sorted({i.split('[')[0] for i in other}))} not shown: "
+                  "`coadapt summary POST.nc --all` shows them; every row is in the convergence checks)")
     for w in caught:
-        if issubclass(w.category, ConvergenceWarning):
+        if issubclass(w.category, (ConvergenceWarning, CriterionWarning)):
             print(f"coadapt: warning: {w.message}", file=sys.stderr)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
@@ -216,6 +268,11 @@ def add_parsers(sub, common) -> None:
         p.add_argument("--summary", default=None, help="also write the summary as JSON (.json)")
         _sampler_arguments(p)
         _model_arguments(p, spec)
+        if spec.select is not None:
+            over, flag, default = spec.select[:3]
+            p.add_argument(_dashed(flag), dest=f"select_{flag}", type=int, default=None,
+                           help=f"fit {over} = 1 .. {flag.upper()} and keep one by participant PSIS-LOO "
+                                f"(default: {default}; {_dashed(over)} fits one)")
         p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("models", parents=[common], help="list the registered human models")

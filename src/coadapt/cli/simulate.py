@@ -29,6 +29,8 @@ def cmd_simulate(args) -> int:
             raise UsageError(f"{flag} {value}: must be at least {low}")
     if not 0.0 <= args.eps <= 1.0:
         raise UsageError(f"--eps {args.eps}: must lie in [0, 1]")
+    if task.name == "place-and-drill":
+        return _simulate_demonstrations(args, task)
     try:
         key_alpha, key_sim = jax.random.split(jax.random.PRNGKey(args.seed))
         alpha = sample_alpha(args.alpha_dist, args.participants, key_alpha)
@@ -45,6 +47,36 @@ def cmd_simulate(args) -> int:
         truth = {str(pid): float(a) for pid, a in zip(sessions.participant_ids, alpha)}
         with atomic_path(args.truth) as tmp, open(tmp, "w") as f:
             json.dump({"alpha": truth, "eps": args.eps, "k": args.k}, f, indent=1)
+    _log(args, f"wrote {args.out}")
+    return 0
+
+
+def _simulate_demonstrations(args, task) -> int:
+    """Place-and-drill: each participant demonstrates the task ``--sessions`` times as their type."""
+    import jax
+
+    from coadapt.logs import write_logs
+    from coadapt.tasks import simulate_demonstrations
+    from coadapt.tasks.drill import TYPES
+
+    names = [t.strip() for t in args.types.split(",") if t.strip()]
+    unknown = sorted(set(names) - set(TYPES))
+    if not names or unknown:
+        raise UsageError(f"--types {args.types!r}: expected a comma-separated list of {', '.join(TYPES)}")
+    if not 0.0 <= args.deviation <= 1.0:
+        raise UsageError(f"--deviation {args.deviation}: must lie in [0, 1]")
+    types = [names[i % len(names)] for i in range(args.participants)]
+    _log(args, f"simulating {args.participants} participants x {args.sessions} demonstrations ({task.name}, types "
+               f"{', '.join(names)} in turn, deviation {args.deviation:g}, {args.order} hole orders)")
+    sessions, truth = simulate_demonstrations(task, types, jax.random.PRNGKey(args.seed), args.sessions,
+                                              deviation=args.deviation, order=args.order, max_steps=args.max_steps)
+    write_logs(sessions, args.out)
+    if args.truth:
+        from coadapt._atomic import atomic_path
+
+        with atomic_path(args.truth) as tmp, open(tmp, "w") as f:
+            json.dump({"type": {str(pid): TYPES[int(t)] for pid, t in zip(sessions.participant_ids, truth.type)},
+                       "deviation": args.deviation}, f, indent=1)
     _log(args, f"wrote {args.out}")
     return 0
 
@@ -67,7 +99,12 @@ def add_parsers(sub, common) -> None:
     p.add_argument("--k", type=int, default=3, help="the simulated people's BAM history length (default 3)")
     p.add_argument("--robot", choices=["fixed", "follow"], default="fixed", help="the robot they work with (default: fixed)")
     p.add_argument("--max-steps", type=int, default=None, help="step limit per session (default: the task's)")
-    p.add_argument("--truth", default=None, help="also write the true alpha per participant as JSON")
+    p.add_argument("--truth", default=None, help="also write the true alpha (or type) per participant as JSON")
+    g = p.add_argument_group("place-and-drill demonstrations (human types)")
+    g.add_argument("--types", default="efficient,safe", help="the participants' types, assigned in turn (default: efficient,safe)")
+    g.add_argument("--deviation", type=float, default=0.05, help="per-step probability of a random valid joint action (default 0.05)")
+    g.add_argument("--order", choices=["random", "per-participant"], default="random",
+                   help="hole order: new in each demonstration, or one per participant (default: random)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("demo", parents=[common], help="the main job end to end on built-in data")

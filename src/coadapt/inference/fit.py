@@ -162,6 +162,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         attrs.update(svi_steps=int(run["svi_steps"]), learning_rate=float(run["learning_rate"]))
     idata = idata_mod.build(
         posterior, participant_ids=sessions.participant_ids, participant_sites=spec.participant_sites, prior=prior,
+        obs_name=spec.observation,
         sample_stats={k: v.reshape(shape) for k, v in draws_.stats.items()}, log_likelihood=ll,
         log_likelihood_steps=steps_ll, observed=described.get("observed"), constant=described.get("constant"),
         coords=described.get("coords"), dims=described.get("dims"), losses=draws_.losses, attrs=attrs,
@@ -178,14 +179,20 @@ def _sample(spec, data, opts, run, key, progress):
     """Run the sampler on the model's latent sites (none left: the "exact" path)."""
     arrays, static = split_static(data)
     model = spec.numpyro_model
-    if not latent_site_names(lambda a: model(join_static(a, static), **opts), arrays):
+    model_opts = spec.model_options(opts)
+    if not latent_site_names(lambda a: model(join_static(a, static), **model_opts), arrays):
         return Draws({}, {}, np.zeros(0), "exact")
     label = f"{spec.name} {run['method']}"
+    init = None
+    if spec.init is not None:  # the model's own starting points, seeded from the fit's key
+        init_seed = int(jax.random.randint(jax.random.fold_in(key, 1), (), 0, 2**31 - 1))
+        init = spec.init(init_seed, data, run.get("chains", 1), **opts)
     if run["method"] == "nuts":
-        return run_nuts(model, key, data, options=opts, chains=run["chains"], draws=run["draws"], warmup=run["warmup"],
-                        progress=progress, target_accept_prob=run["target_accept_prob"], label=label)
-    return run_svi(model, key, data, options=opts, steps=run["svi_steps"], learning_rate=run["learning_rate"],
-                   draws=run["draws"], progress=progress, label=label)
+        return run_nuts(model, key, data, options=model_opts, chains=run["chains"], draws=run["draws"], warmup=run["warmup"],
+                        progress=progress, target_accept_prob=run["target_accept_prob"], label=label, init_params=init)
+    return run_svi(model, key, data, options=model_opts, steps=run["svi_steps"], learning_rate=run["learning_rate"],
+                   draws=run["draws"], progress=progress, label=label,
+                   init_params=None if init is None else {k: v[0] for k, v in init.items()})
 
 
 def _prior(spec, data, opts, key, num, names):
@@ -194,5 +201,5 @@ def _prior(spec, data, opts, key, num, names):
     else:
         from numpyro.infer import Predictive
 
-        draws = Predictive(spec.numpyro_model, num_samples=num)(key, data, **opts)
+        draws = Predictive(spec.numpyro_model, num_samples=num)(key, data, **spec.model_options(opts))
     return {name: np.asarray(v)[None] for name, v in draws.items() if name in names}

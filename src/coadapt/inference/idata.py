@@ -78,7 +78,8 @@ def build(posterior: dict, *, participant_ids, participant_sites=("alpha",), obs
       obs_name: the observation's name (the variable in the log-likelihood groups).
       log_likelihood: ``[C, D, P]``; log_likelihood_steps: ``[C, D, N]``.
       observed, constant: plain variables (dims from ``dims``).
-      coords, dims: extra coordinates and dims by variable name (for observed/constant).
+      coords, dims: extra coordinates and dims by variable name (observed, constant and
+        posterior variables other than the participant sites).
       losses: the SVI loss trace.
       attrs: attributes stored on every group.
 
@@ -93,6 +94,7 @@ def build(posterior: dict, *, participant_ids, participant_sites=("alpha",), obs
     coords = {"participant": np.asarray(participant_ids).astype(str), **(coords or {})}
     dims = dict(dims or {})
     site_dims = {name: ["participant"] for name in participant_sites}
+    site_dims.update({name: d for name, d in dims.items() if name in posterior})
     groups = {}
     groups["posterior"] = _sampled(posterior, coords, site_dims, attrs)
     if prior:

@@ -141,15 +141,21 @@ class _NutsProgram:
         init_kernel, sample_kernel = hmc(potential_fn_gen=lambda arrays: (lambda z: potential_energy(bound, (arrays,), {}, z)),
                                          algo="NUTS")
 
-        def init_one(key, arrays):
+        def init_one(key, arrays, given):
             key_init, key_run = jax.random.split(key)
-            # the prior mean (no sampling: init_to_median's draws compile a gamma sampler, seconds on CPU),
-            # jittered per chain in the unconstrained space so that R-hat sees dispersed starts
-            info, valid = find_valid_initial_params(key_init, bound, init_strategy=init_to_mean,
-                                                    model_args=(arrays,), prototype_params=prototype(bound, key_init, arrays))
-            leaves, treedef = jax.tree_util.tree_flatten(info[0])
-            noise = jax.random.split(key_init, len(leaves) + 1)[1:]
-            z0 = jax.tree_util.tree_unflatten(treedef, [v + 0.3 * jax.random.normal(k, jnp.shape(v)) for v, k in zip(leaves, noise)])
+            if given is None:
+                # the prior mean (no sampling: init_to_median's draws compile a gamma sampler, seconds on CPU),
+                # jittered per chain in the unconstrained space so that R-hat sees dispersed starts
+                info, valid = find_valid_initial_params(key_init, bound, init_strategy=init_to_mean, model_args=(arrays,),
+                                                        prototype_params=prototype(bound, key_init, arrays))
+                leaves, treedef = jax.tree_util.tree_flatten(info[0])
+                noise = jax.random.split(key_init, len(leaves) + 1)[1:]
+                z0 = jax.tree_util.tree_unflatten(treedef, [v + 0.3 * jax.random.normal(k, jnp.shape(v))
+                                                            for v, k in zip(leaves, noise)])
+            else:  # the model's own starting points (unconstrained), one per chain
+                z0 = given
+                energy = potential_energy(bound, (arrays,), {}, z0)
+                valid = jnp.isfinite(energy)
             state = init_kernel(z0, warmup, target_accept_prob=target_accept_prob, dense_mass=dense_mass,
                                 max_tree_depth=max_tree_depth, model_args=(arrays,), rng_key=key_run)
             return state, valid
@@ -163,10 +169,10 @@ class _NutsProgram:
             return jax.lax.scan(step, state, None, length=length)
 
         if method == "parallel":
-            self.init = jax.pmap(init_one, in_axes=(0, None))
+            self.init = jax.pmap(init_one, in_axes=(0, None, 0))
             self.chunk = jax.pmap(chunk_one, in_axes=(0, None, None), static_broadcasted_argnums=(2,))
         else:
-            self.init = jax.jit(jax.vmap(init_one, in_axes=(0, None)))
+            self.init = jax.jit(jax.vmap(init_one, in_axes=(0, None, 0)))
             self.chunk = jax.jit(jax.vmap(chunk_one, in_axes=(0, None, None)), static_argnums=(2,))
 
 
@@ -213,7 +219,7 @@ def num_programs() -> int:
 
 def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, draws: int = 1000, warmup: int = 1000,
              progress: bool = True, target_accept_prob: float = 0.8, dense_mass: bool = False, max_tree_depth: int = 10,
-             label: str = "nuts") -> Draws:
+             label: str = "nuts", init_params: dict | None = None) -> Draws:
     """NUTS with ``chains`` chains on ``model(data, **options)``, in parallel across devices where there are enough.
 
     Args:
@@ -221,6 +227,8 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
       key: PRNG key.
       data: a pytree; its arrays are traced, the rest is static (see `coadapt.pytrees.split_static`).
       options: hashable keyword arguments of the model.
+      init_params: optional starting points, site -> ``[chains, ...]`` in numpyro's
+        unconstrained space (default: the prior mean, jittered per chain).
 
     Example:
       >>> import jax, numpyro, numpyro.distributions as dist
@@ -238,7 +246,10 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
     prog = _program(lambda: _NutsProgram(model, static, opts, **settings),
                     ("nuts", model, static, opts, tuple(sorted(settings.items()))))
     keys = jax.random.split(key, chains)
-    state, valid = prog.init(keys, arrays)
+    given = None if init_params is None else {k: jnp.asarray(v) for k, v in init_params.items()}
+    if given is not None and any(np.shape(v)[0] != chains for v in given.values()):
+        raise InputError(f"init_params: every site needs a leading axis of {chains} chains")
+    state, valid = prog.init(keys, arrays, given)
     if not bool(np.all(np.asarray(valid))):
         raise InputError("NUTS found no initial values with a finite log density and gradient: the data may be "
                          "impossible under the model (an action of probability zero?)")
@@ -296,13 +307,21 @@ class _SviProgram:
         self.sample = jax.jit(lambda key, params, arrays: self.guide.sample_posterior(key, params, arrays, sample_shape=(num_draws,)))
         self.init = jax.jit(lambda key, arrays: self.svi.init(key, arrays))
 
+        def with_locs(state, locs):  # the guide's means moved to given unconstrained values
+            params = dict(self.svi.optim.get_params(state.optim_state))
+            params.update({f"{name}_auto_loc": jnp.asarray(v, params[f"{name}_auto_loc"].dtype) for name, v in locs.items()})
+            return type(state)(self.svi.optim.init(params), state.mutable_state, state.rng_key)
+
+        self.with_locs = jax.jit(with_locs)
+
 
 def run_svi(model, key, data, *, options: dict | None = None, steps: int = 3000, learning_rate: float = 0.05,
-            draws: int = 4000, progress: bool = True, label: str = "svi") -> Draws:
+            draws: int = 4000, progress: bool = True, label: str = "svi", init_params: dict | None = None) -> Draws:
     """SVI with Adam under a warmup-cosine learning-rate schedule; ``draws`` draws from the guide.
 
-    The guide is `AutoNormal` (a diagonal normal in the unconstrained space). Draws come as
-    one chain of ``draws``; ``losses`` is the whole negative-ELBO trace.
+    The guide is `AutoNormal` (a diagonal normal in the unconstrained space), its means at
+    the prior mean or at ``init_params`` (site -> unconstrained value, without a chain
+    axis). Draws come as one chain of ``draws``; ``losses`` is the whole negative-ELBO trace.
 
     Example:
       >>> import jax, numpyro, numpyro.distributions as dist
@@ -319,6 +338,12 @@ def run_svi(model, key, data, *, options: dict | None = None, steps: int = 3000,
                     ("svi", model, static, opts, tuple(sorted(settings.items()))))
     key_init, key_draw = jax.random.split(key)
     state = prog.init(key_init, arrays)
+    if init_params is not None:
+        shapes = {k: np.shape(v) for k, v in jax.eval_shape(prog.svi.optim.get_params, state.optim_state).items()}
+        for name, value in init_params.items():
+            if shapes.get(f"{name}_auto_loc") != np.shape(value):
+                raise InputError(f"init_params: the guide has no site {name!r} of shape {np.shape(value)}")
+        state = prog.with_locs(state, dict(init_params))
     size = chunk_size(0, steps)
     bar = Progress(label, steps, progress)
     losses = []

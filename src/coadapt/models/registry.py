@@ -40,6 +40,8 @@ class Option(NamedTuple):
       choices: the allowed values, or None.
       check: ``value -> message or None``: a message says what is wrong with a value.
       cli: False hides the option from the command line (library-only options).
+      model: False keeps the option from the numpyro model (it shapes the data and the
+        hooks only), so fits differing only in it share one compiled sampler.
     """
 
     name: str
@@ -49,6 +51,7 @@ class Option(NamedTuple):
     choices: tuple | None = None
     check: Callable[[Any], str | None] | None = None
     cli: bool = True
+    model: bool = True
 
 
 class HumanModel(NamedTuple):
@@ -77,7 +80,22 @@ class HumanModel(NamedTuple):
       check: optional ``(data, sessions, **options)`` raising `coadapt.errors.InputError` before
         any sampling (e.g. an observation impossible under every parameter value).
       describe: optional ``(data, sessions, task, **options) -> dict`` with keys
-        ``observed``, ``constant``, ``coords``, ``dims``, ``attrs`` for the InferenceData.
+        ``observed``, ``constant``, ``coords``, ``dims``, ``attrs`` for the InferenceData
+        (``dims`` may name the dims of posterior variables too).
+      init: optional ``(seed, data, num_chains, **options) -> {site: [C, ...]}``: NUTS's
+        starting points in numpyro's unconstrained space, one per chain (SVI starts its
+        guide at chain 0's); default: the prior mean, jittered.
+      observation: the name of the observed variable in the log-likelihood groups.
+      select: optional ``(option, flag, default, pad)``: the option that model selection
+        runs over (``num_types``), the command line's flag for its largest value
+        (``k_max``), that flag's default, and an option (or None) set to the largest value
+        in every fit so that all share one compiled sampler (``type_slots``);
+        ``coadapt fit <name>`` then fits ``1 .. max`` and keeps one by PSIS-LOO
+        (`coadapt.inference.fit_selected`).
+      summarize: optional ``idata -> dict``: the ``--summary`` JSON of ``coadapt fit <name>``
+        (default: `coadapt.inference.summary_json`).
+      headline: the posterior variables the printed summary shows (default: all; the
+        convergence checks always cover all).
     """
 
     name: str
@@ -94,12 +112,21 @@ class HumanModel(NamedTuple):
     prior: Callable[..., Any] | None = None
     check: Callable[..., Any] | None = None
     describe: Callable[..., Any] | None = None
+    init: Callable[..., Any] | None = None
+    observation: str = "human_action"
+    select: tuple | None = None
+    summarize: Callable[..., Any] | None = None
+    headline: tuple = ()
 
     def option(self, name: str) -> Option:
         for opt in self.options:
             if opt.name == name:
                 return opt
         raise KeyError(name)
+
+    def model_options(self, resolved: dict) -> dict:
+        """The options the numpyro model takes (those with ``Option.model``)."""
+        return {name: v for name, v in resolved.items() if self.option(name).model}
 
     def resolve(self, given: dict) -> dict:
         """The full options: ``given`` checked against `options`, defaults filled in.

@@ -56,17 +56,27 @@ MAX_EXACT_TYPES = 4
 # --- the numpyro model --------------------------------------------------------------------
 
 
-def mixture_model(counts: JointCounts, *, num_types: int, concentration: float = 1.0,
+def mixture_model(counts: JointCounts, *, num_types: int | None = None, active=None, concentration: float = 1.0,
                   weight_concentration: float = 1.0) -> None:
     """A numpyro model of ``counts`` as a mixture of ``num_types`` Markov chains.
 
-    Sites: ``weights [K]``, ``start [K, V]`` (plate ``"type"``), ``transition [K, V, V]``
-    (plates ``"type"`` and ``"token"``), and the factor ``"obs"``: the sum over participants
-    of the log-likelihood with each participant's type summed out.
+    Sites: ``weights [K]`` (none when ``K = 1``), ``start [K, V]`` (plate ``"type"``),
+    ``transition [K, V, V]`` (plates ``"transition_type"`` and ``"token"``), and the factor
+    ``"obs"``: the sum over participants of the log-likelihood with each participant's type
+    summed out.
+
+    *Type slots*: with ``active`` (bool ``[C]``, the first ``K`` true) the sites have ``C``
+    slots and only the active ones explain the data: the mixing weights are the active
+    entries of the ``C``-vector ``weights`` renormalised, which by the Dirichlet's
+    aggregation property are ``Dirichlet(weight_concentration * 1_K)``, the prior of an
+    unpadded fit; inactive slots are sampled from their prior and are independent of
+    everything else. Fits of every ``K <= C`` then share one compiled sampler (model
+    selection over K); `active_draws` cuts the draws back to ``K`` types.
 
     Args:
       counts: `JointCounts` (``P`` participants, ``V`` tokens).
-      num_types: K.
+      num_types: K (without ``active``).
+      active: optional bool ``[C]`` active slots (instead of ``num_types``).
       concentration: the symmetric Dirichlet concentration of every start distribution and
         every transition row.
       weight_concentration: the symmetric Dirichlet concentration of the mixing weights.
@@ -80,18 +90,49 @@ def mixture_model(counts: JointCounts, *, num_types: int, concentration: float =
       >>> {k: v.shape for k, v in sorted(mcmc.get_samples().items())}
       {'start': (10, 2, 2), 'transition': (10, 2, 2, 2), 'weights': (10, 2)}
     """
+    if (num_types is None) == (active is None):
+        raise InputError("mixture_model: give num_types or active, not both")
+    active = jnp.ones((int(num_types),), bool) if active is None else jnp.asarray(active, bool)
+    slots = active.shape[0]
     num_tokens = counts.num_tokens
-    weights = numpyro.sample("weights", dist.Dirichlet(jnp.full((num_types,), float(weight_concentration))))
-    with numpyro.plate("type", num_types, dim=-1):
+    if slots == 1:  # nothing to sample (a zero-dimensional simplex breaks numpyro's autoguides), no site
+        weights = jnp.ones((1,))
+    else:
+        weights = numpyro.sample("weights", dist.Dirichlet(jnp.full((slots,), float(weight_concentration))))
+    with numpyro.plate("type", slots, dim=-1):
         start = numpyro.sample("start", dist.Dirichlet(jnp.full((num_tokens,), float(concentration))))
-    with numpyro.plate("type", num_types, dim=-2), numpyro.plate("token", num_tokens, dim=-1):
+    # a plate of its own name: one name at two dims is refused by numpyro's autoguides
+    with numpyro.plate("transition_type", slots, dim=-2), numpyro.plate("token", num_tokens, dim=-1):
         transition = numpyro.sample("transition", dist.Dirichlet(jnp.full((num_tokens,), float(concentration))))
     cs, ct = jnp.asarray(counts.start), jnp.asarray(counts.transitions)
-    numpyro.factor("obs", jnp.sum(_marginal(cs, ct, weights, start, transition)))
+    kept = jnp.where(active, weights, 0.0)
+    scores = _scores(cs, ct, kept / jnp.sum(kept), start, transition)
+    numpyro.factor("obs", jnp.sum(jax.nn.logsumexp(jnp.where(active, scores, -jnp.inf), axis=-1)))
+
+
+def active_draws(draws: dict, num_types: int) -> dict:
+    """Draws of a model with type slots cut back to the first ``num_types`` (the active ones).
+
+    ``weights`` is renormalised over the kept slots (see `mixture_model`); a draw without
+    ``weights`` (one slot) gets weight 1.
+
+    Example:
+      >>> d = {"weights": jnp.array([[0.2, 0.6, 0.2]]), "start": jnp.ones((1, 3, 2)) / 2,
+      ...      "transition": jnp.ones((1, 3, 2, 2)) / 2}
+      >>> np.asarray(active_draws(d, 2)["weights"], dtype=float).round(2).tolist(), active_draws(d, 2)["start"].shape
+      ([[0.25, 0.75]], (1, 2, 2))
+    """
+    out = dict(draws)
+    num = np.shape(draws["start"])[0]
+    w = jnp.asarray(draws["weights"])[:, :num_types] if "weights" in draws else jnp.ones((num, 1))
+    out["weights"] = w / jnp.sum(w, axis=1, keepdims=True)
+    out["start"] = jnp.asarray(draws["start"])[:, :num_types]
+    out["transition"] = jnp.asarray(draws["transition"])[:, :num_types]
+    return out
 
 
 def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed=0, restarts: int = 20,
-                   jitter: float = 0.1) -> dict:
+                   jitter: float = 0.1, slots: int | None = None) -> dict:
     """Unconstrained starting points of `mixture_model` for ``num_chains`` chains, near hard EM.
 
     One `coadapt.models.types_em.hard_em` fit (``restarts`` restarts); for chain ``c`` its
@@ -106,10 +147,12 @@ def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed
       seed: an int seed (for the EM fit and the jitter).
       restarts: hard-EM restarts.
       jitter: in ``(0, 1]``; the weight of the random draw.
+      slots: the model's type slots (default ``K``; see `mixture_model`): the inactive ones
+        start at flat-Dirichlet draws, and ``weights`` gives them ``jitter`` of the mass.
 
     Returns:
       ``weights [C, K-1]``, ``start [C, K, V-1]``, ``transition [C, K, V, V-1]``: the sites in
-      numpyro's unconstrained (stick-breaking) space, for ``MCMC.run(key, ..., init_params=...)``
+      numpyro's unconstrained (stick-breaking) space (no ``weights`` when ``K = 1``), for ``MCMC.run(key, ..., init_params=...)``
       with ``num_chains=C`` (one chain: pass ``{k: v[0] ...}``).
 
     Example:
@@ -122,6 +165,9 @@ def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed
         raise InputError(f"jitter must be in (0, 1], got {jitter}")
     if num_chains < 1:
         raise InputError(f"num_chains must be >= 1, got {num_chains}")
+    slots = num_types if slots is None else int(slots)
+    if slots < num_types:
+        raise InputError(f"slots={slots} is fewer than num_types={num_types}")
     fit = hard_em(counts, num_types, seed=seed, restarts=restarts)
     rng = np.random.default_rng(seed)
     centre = {"weights": np.asarray(fit.weights, np.float64), "start": np.asarray(fit.start, np.float64),
@@ -133,8 +179,15 @@ def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed
             p = centre[name][order]
             q = rng.dirichlet(np.ones(p.shape[-1]), p.shape[:-1])
             p = (1 - jitter) * p + jitter * q
-            chains[name].append(p / p.sum(axis=-1, keepdims=True))
+            p = p / p.sum(axis=-1, keepdims=True)
+            if slots > num_types and name == "weights":
+                p = np.concatenate([(1 - jitter) * p, jitter * rng.dirichlet(np.ones(slots - num_types))])
+            elif slots > num_types:
+                p = np.concatenate([p, rng.dirichlet(np.ones(p.shape[-1]), (slots - num_types,) + p.shape[1:-1])])
+            chains[name].append(p)
     to_unconstrained = dist.biject_to(dist.constraints.simplex).inv
+    if slots == 1:
+        del chains["weights"]  # not a sampled site with one type
     return {k: to_unconstrained(jnp.asarray(np.stack(v), jnp.result_type(float))) for k, v in chains.items()}
 
 
@@ -181,6 +234,41 @@ def type_probabilities(counts: JointCounts, draws: dict) -> jax.Array:
     """
     w, s, t = _draws(draws, counts)
     return _per_draw_probabilities(jnp.asarray(counts.start), jnp.asarray(counts.transitions), w, s, t)
+
+
+def new_user_types(counts: JointCounts, draws: dict) -> tuple[jax.Array, jax.Array]:
+    """A new user's type posterior from their demonstrations, integrated over the fitted parameters.
+
+    Thesis Eq. 5.1 gives ``p(type k | demonstrations)`` at point estimates. With draws
+    ``theta_d ~ p(theta | training data)``, the new user's data also inform the parameters,
+    so the posterior is ``p(k | y, D) = sum_d w_k^d p(y | type k, theta_d) / sum_d p(y | theta_d)``
+    (self-normalised importance sampling of the draws by the new user's likelihood). Its
+    importance-sampling effective sample size says how far the new user moves the parameters
+    (close to ``D``: as good as the plain average of per-draw probabilities).
+
+    Args:
+      counts: the new users' `JointCounts` (each row one user, none of them in the fit).
+      draws: relabelled ``weights [D, K]``, ``start [D, K, V]``, ``transition [D, K, V, V]``.
+
+    Returns:
+      ``(probs [P, K], ess [P])``.
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[1, 1, 1]], [[True] * 3], [0], 1, 2)
+      >>> draws = {"weights": jnp.array([[0.5, 0.5]] * 2), "start": jnp.full((2, 2, 2), 0.5),
+      ...          "transition": jnp.array([[[[0.5, 0.5]] * 2, [[0.1, 0.9]] * 2]] * 2)}
+      >>> probs, ess = new_user_types(c, draws)
+      >>> np.asarray(probs, dtype=float).round(3).tolist(), float(ess[0])   # .25 : .81
+      ([[0.236, 0.764]], 2.0)
+    """
+    w, s, t = _draws(draws, counts)
+    scores = _per_draw_scores(jnp.asarray(counts.start), jnp.asarray(counts.transitions), w, s, t)  # [D, P, K]
+    joint = jax.nn.logsumexp(scores, axis=0)  # [P, K]
+    probs = jax.nn.softmax(joint, axis=-1)
+    log_iw = jax.nn.logsumexp(scores, axis=2)  # [D, P]
+    iw = jax.nn.softmax(log_iw, axis=0)
+    return probs, 1.0 / jnp.sum(iw**2, axis=0)
 
 
 # --- label switching ----------------------------------------------------------------------
@@ -272,6 +360,11 @@ def _marginal(cs, ct, weights, start, transition):
 @jax.jit
 def _per_draw_marginal(cs, ct, weights, start, transition):
     return jax.vmap(partial(_marginal, cs, ct))(weights, start, transition)
+
+
+@jax.jit
+def _per_draw_scores(cs, ct, weights, start, transition):
+    return jax.vmap(partial(_scores, cs, ct))(weights, start, transition)
 
 
 @jax.jit

@@ -10,9 +10,9 @@ __all__ += ["HumanPolicy", "RobotPolicy", "Rollout", "rollout", "simulate", "tas
 from coadapt.tasks.robots import fixed_robot, follow_robot
 
 __all__ += ["fixed_robot", "follow_robot"]
-from coadapt.tasks.drill import Demonstrations, joint_sequence, place_and_drill, simulate_demonstrations
+from coadapt.tasks.drill import Demonstrations, expert_rewards, joint_sequence, place_and_drill, simulate_demonstrations
 
-__all__ += ["Demonstrations", "joint_sequence", "place_and_drill", "simulate_demonstrations"]
+__all__ += ["Demonstrations", "expert_rewards", "joint_sequence", "place_and_drill", "simulate_demonstrations"]
 from coadapt.tasks.decisions import Decisions, decision_steps, decisions
 
 __all__ += ["Decisions", "decision_steps", "decisions"]

@@ -370,3 +370,46 @@ def joint_sequence(sessions: Sessions) -> tuple[np.ndarray, np.ndarray]:
     actions = np.stack([human, robot], axis=-1).reshape(human.shape[0], -1)
     mask = np.repeat(np.asarray(sessions.mask, dtype=bool), 2, axis=1)
     return actions, mask
+
+
+# ------------------------------------------------------------------ an expert's rewards
+
+
+def expert_rewards(d, idle_cost: float = 1.0, unsafe_cost: float = 3.0) -> np.ndarray:
+    """A domain expert's reward of the robot's actions for each type: float ``[2, Z, R]``.
+
+    On top of the task's team reward of the step (``d.reward``; 0 at the opening):
+
+    * ``efficient`` (0): ``-idle_cost`` when the robot waits although a screw is placed and
+      not drilled after the human's action (it could drill it now);
+    * ``safe`` (1): ``-unsafe_cost`` when the robot drills while some hole was still empty at
+      the start of the step.
+
+    Args:
+      d: `coadapt.tasks.Decisions` of place-and-drill.
+
+    Example:
+      >>> from coadapt.tasks import decisions
+      >>> d = decisions(place_and_drill())
+      >>> z = d.labels.index("EEE|place_A")
+      >>> expert_rewards(d)[:, z].tolist()   # drill_A, drill_B, drill_C, wait
+      [[-1.0, -2.0, -2.0, -2.0], [-4.0, -2.0, -2.0, -1.0]]
+    """
+    if d.num_states != len(STATE_LABELS) * len(HUMAN_ACTIONS) + 1:
+        raise ValueError("expert_rewards: decision states of place-and-drill expected")
+    base = np.asarray(d.reward, np.float64)[:, :, 0]  # [Z, R]
+    out = np.stack([base, base]).copy()
+    for z in range(d.num_states):
+        x, h = int(d.state[z]), int(d.human[z])
+        if x < 0 or x == GOAL:
+            continue
+        holes, human_ok, _ = apply_joint(STATUS[x], WAIT, h)
+        if not human_ok:
+            continue
+        if (np.asarray(holes) == PLACED).any():
+            out[EFFICIENT, z, WAIT] -= idle_cost
+        if (STATUS[x] == EMPTY).any():
+            for r in range(len(ROBOT_ACTIONS) - 1):
+                if np.asarray(holes)[r] == PLACED:  # a valid drill
+                    out[SAFE, z, r] -= unsafe_cost
+    return out

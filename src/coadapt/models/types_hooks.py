@@ -1,0 +1,169 @@
+"""Human types in the shared fit pipeline: the Bayesian mixture of Markov chains as ``"types"``.
+
+`coadapt.inference.fit(sessions, task, model="types", num_types=K)` samples
+`coadapt.models.types_mixture.mixture_model` on the participants' joint-action token counts,
+with these hooks:
+
+* ``init``: every NUTS chain starts near the hard-EM fit (`types_mixture.initial_params`;
+  from random starts chains stall in a one-type mode); SVI starts its guide there too;
+* ``complete``: label switching is undone (`types_mixture.relabel` against the hard-EM fit,
+  whose types are ordered by decreasing size, on the participants' type probabilities), and
+  ``type_probs [participant, type]`` is added: each draw's ``p(type | participant's data)``;
+* ``log_likelihood``: each participant's demonstrations given a draw, the type summed out
+  (the registry's contract, so PSIS-LOO leaves one person out).
+
+``fit_selected(..., model="types", over="num_types", values=range(1, k_max + 1))`` in
+`coadapt.inference` fits every K and keeps one by PSIS-LOO (see there); ``coadapt fit types
+--k-max 6`` does that.
+
+Letters: D draws, P participants, K types, V tokens.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from coadapt.models import types_em, types_mixture as mixture
+from coadapt.models.registry import HumanModel, Option
+from coadapt.models.types_data import JointCounts, joint_counts, token_labels
+from coadapt.models.types_policy import human_probs
+
+
+def _positive_int(v):
+    return None if isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1 else "an integer >= 1 expected"
+
+
+def _positive(v):
+    return None if isinstance(v, (int, float, np.number)) and v > 0 else "a positive number expected"
+
+
+class TypesData(NamedTuple):
+    """The data of the types model: the token counts and which type slots are in use.
+
+    Attributes:
+      counts: `JointCounts`.
+      active: bool ``[C]``, the first ``num_types`` true (see `types_mixture.mixture_model`).
+    """
+
+    counts: JointCounts
+    active: np.ndarray
+
+
+def _slots(v):
+    return None if isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0 else "an integer >= 0 expected"
+
+
+OPTIONS = (
+    Option("num_types", 2, "number of human types K (coadapt fit types chooses it with --k-max)", parse=int,
+           check=_positive_int, model=False),
+    Option("type_slots", 0, "type slots of the sampled model (0: K); fits of every K up to it share one compiled "
+           "sampler", parse=int, check=_slots, cli=False, model=False),
+    Option("concentration", 1.0, "symmetric Dirichlet concentration of every start distribution and transition row",
+           parse=float, check=_positive),
+    Option("weight_concentration", 1.0, "symmetric Dirichlet concentration of the type weights", parse=float,
+           check=_positive),
+)
+
+
+def features(sessions, task, *, num_types=2, type_slots=0, **_) -> TypesData:
+    """The participants' start and transition token counts (`types_data.joint_counts`) and the active slots."""
+    from coadapt.errors import InputError
+
+    slots = int(type_slots) or int(num_types)
+    if slots < num_types:
+        raise InputError(f"types: type_slots={type_slots} is fewer than num_types={num_types}")
+    return TypesData(joint_counts(sessions, task), np.arange(slots) < int(num_types))
+
+
+def model(data: TypesData, *, concentration=1.0, weight_concentration=1.0):
+    mixture.mixture_model(data.counts, active=data.active, concentration=concentration,
+                          weight_concentration=weight_concentration)
+
+
+def init(seed, data: TypesData, num_chains: int, *, num_types=2, **_) -> dict:
+    """Unconstrained starting points near hard EM, ``[C, ...]`` per site."""
+    return mixture.initial_params(data.counts, int(num_types), int(num_chains), seed=int(seed),
+                                  slots=len(data.active))
+
+
+def log_likelihood(data: TypesData, draws: dict, **_):
+    return mixture.participant_log_likelihood(data.counts, draws)
+
+
+def prior(key, data: TypesData, num_draws: int, *, num_types=2, concentration=1.0, weight_concentration=1.0, **_):
+    from numpyro.infer import Predictive
+
+    draws = Predictive(model, num_samples=num_draws)(key, data, concentration=concentration,
+                                                      weight_concentration=weight_concentration)
+    return mixture.active_draws(draws, int(num_types))
+
+
+def complete(key, data: TypesData, draws: dict, num_draws: int, *, num_types=2, **_) -> dict:
+    """Cut the draws to the active types, undo label switching against hard EM, add ``type_probs [D, P, K]``."""
+    counts = data.counts
+    draws = mixture.active_draws(draws, int(num_types))
+    seed = int(jax.random.randint(key, (), 0, 2**31 - 1))
+    em = types_em.hard_em(counts, int(num_types), seed=seed)
+    reference = {"weights": em.weights, "start": em.start, "transition": em.transition}
+    out = mixture.relabel(draws, reference, counts=counts)
+    out["type_probs"] = mixture.type_probabilities(counts, out)
+    return out
+
+
+def describe(data: TypesData, sessions, task, *, num_types=2, concentration=1.0, weight_concentration=1.0,
+             **_) -> dict:
+    counts = data.counts
+    labels = np.asarray(token_labels(task), str)
+    dims3 = ["type", "token", "next_token"]
+    return {
+        "observed": {"start_counts": np.asarray(counts.start), "transition_counts": np.asarray(counts.transitions)},
+        "constant": {"sequences": np.asarray(counts.sequences)},
+        "coords": {"type": np.arange(int(num_types)), "token": labels, "next_token": labels},
+        "dims": {"weights": ["type"], "start": ["type", "token"], "transition": dims3,
+                 "type_probs": ["participant", "type"], "start_counts": ["participant", "token"],
+                 "transition_counts": ["participant", "token", "next_token"], "sequences": ["participant"]},
+        "attrs": {"num_types": int(num_types), "concentration": float(concentration),
+                  "weight_concentration": float(weight_concentration), "task": task.name,
+                  "label_switching": "relabelled against the hard-EM fit (types by decreasing size)"},
+    }
+
+
+def summarize(idata) -> dict:
+    """SPEC 5's summary: ``{"n_types", "participants": {id: {"type", "probs"}}, "criterion": {K: elpd_loo}}``.
+
+    ``probs`` is the posterior mean of ``type_probs`` (relabelled draws), ``type`` its
+    argmax; ``criterion`` holds PSIS-LOO's ``elpd_loo`` of every K tried (higher is better),
+    from the attrs `coadapt.inference.fit_selected` stores.
+    """
+    probs = idata.posterior["type_probs"].mean(("chain", "draw")).values  # [P, K]
+    ids = idata.posterior["participant"].values.astype(str)
+    attrs = idata.posterior.attrs
+    keys, values = np.atleast_1d(attrs.get("criterion_keys", [])), np.atleast_1d(attrs.get("criterion_values", []))
+    return {
+        "n_types": int(probs.shape[1]),
+        "participants": {pid: {"type": int(np.argmax(p)), "probs": [float(v) for v in p]} for pid, p in zip(ids, probs)},
+        "criterion": {str(int(k)): float(v) for k, v in zip(keys, values)},
+    }
+
+
+TYPES = HumanModel(
+    name="types",
+    description="human types: a Bayesian mixture of Markov chains over the joint action sequence",
+    action_probs=human_probs,
+    features=features,
+    numpyro_model=model,
+    log_likelihood=log_likelihood,
+    participant_sites=(),
+    options=OPTIONS,
+    complete=complete,
+    prior=prior,
+    describe=describe,
+    init=init,
+    observation="demonstrations",
+    select=("num_types", "k_max", 6, "type_slots"),
+    summarize=summarize,
+    headline=("weights", "type_probs"),
+)
