@@ -166,26 +166,27 @@ def test_batches_do_not_interfere_and_nothing_recompiles(rng):
 
 
 def test_maxent_gradient_agrees_with_jax_grad_and_finite_differences(rng, x64):
-    mdp = _random_mdp(rng, num_s=4, num_a=3, num_f=3, gamma=0.85)
-    w = rng.normal(size=3)
-    mu = rng.uniform(0.5, 2.0, size=3)
-    for l2 in (0.0, 0.3):
-        objective = lambda v: irl.maxent_objective(mdp, v, mu, l2=l2, tol=1e-14)  # noqa: E731
-        auto = jax.grad(objective)(jnp.asarray(w))
-        analytic = irl.maxent_gradient(mdp, w, mu, l2=l2, tol=1e-14)
-        h = 1e-5
-        fd = np.array([(objective(w + h * e) - objective(w - h * e)) / (2 * h) for e in np.eye(3)])
-        np.testing.assert_allclose(auto, analytic, atol=1e-10)
-        np.testing.assert_allclose(auto, fd, atol=1e-7)
-    # the custom VJP also gives the derivatives in the transitions and the discount
+    mdp = _random_mdp(rng, gamma=0.85)  # the chain MDP's shapes: the programs compiled here serve the next tests
+    w = rng.normal(size=2)
+    mu = rng.uniform(0.5, 2.0, size=2)
     direction = rng.normal(size=mdp.transition.shape)
 
-    def value(t, g):
-        return irl.maxent_objective(mdp._replace(transition=mdp.transition + t * direction, discount=g), w, mu, tol=1e-14)
+    def objective(w, t, gamma, l2):  # also moves the transitions along `direction` and the discount
+        moved = mdp._replace(transition=mdp.transition + t * direction, discount=gamma)
+        return irl.maxent_objective(moved, w, mu, l2=l2, tol=1e-14)
 
-    dt, dg = jax.grad(value, argnums=(0, 1))(0.0, 0.85)
-    np.testing.assert_allclose(dt, (value(h, 0.85) - value(-h, 0.85)) / (2 * h), atol=1e-7)
-    np.testing.assert_allclose(dg, (value(0.0, 0.85 + h) - value(0.0, 0.85 - h)) / (2 * h), atol=1e-7)
+    h = 1e-5
+    for l2 in (0.0, 0.3):
+        auto_w, auto_t, auto_g = jax.grad(objective, argnums=(0, 1, 2))(jnp.asarray(w), 0.0, 0.85, l2)
+        analytic = irl.maxent_gradient(mdp, w, mu, l2=l2, tol=1e-14)
+        fd = np.array([(objective(w + h * e, 0.0, 0.85, l2) - objective(w - h * e, 0.0, 0.85, l2)) / (2 * h)
+                       for e in np.eye(2)])
+        np.testing.assert_allclose(auto_w, analytic, atol=1e-10)
+        np.testing.assert_allclose(auto_w, fd, atol=1e-7)
+        # the custom VJP also gives the derivatives in the transitions and the discount
+        np.testing.assert_allclose(auto_t, (objective(w, h, 0.85, l2) - objective(w, -h, 0.85, l2)) / (2 * h), atol=1e-7)
+        np.testing.assert_allclose(auto_g, (objective(w, 0.0, 0.85 + h, l2) - objective(w, 0.0, 0.85 - h, l2)) / (2 * h),
+                                   atol=1e-7)
 
 
 def test_dual_is_the_demonstrations_log_likelihood_when_transitions_are_deterministic(rng, x64):
@@ -212,7 +213,7 @@ def test_maxent_matches_the_feature_expectations(x64):
     np.testing.assert_allclose(out.mu_model, out.mu_demo, atol=1e-8)
     # "go" is demonstrated more often than the uniform policy would: it gets the larger weight
     assert float(out.weights[0]) > float(out.weights[1])
-    adam = irl.maxent_irl(mdp, demos, optimizer="adam", learning_rate=0.1, gtol=1e-5, max_iterations=5000)
+    adam = irl.maxent_irl(mdp, demos, optimizer="adam", learning_rate=0.3, gtol=1e-5, max_iterations=2000)
     assert bool(adam.converged)
     np.testing.assert_allclose(adam.mu_model, out.mu_demo, atol=1e-5)
 

@@ -35,7 +35,14 @@ Only ``valid`` actions may be taken.
   Wolfe's minimum-norm-point algorithm, or Abbeel and Ng's projection onto one segment),
   ``t = |mu_hat - mu_bar|``, ``w = (mu_hat - mu_bar) / t``; stop when ``t <= eps``; else the
   optimal policy of ``w`` joins the set. The reward is the average of ``w`` over the second half
-  of the iterations. Feature expectations are exact (`visitation`), never Monte Carlo.
+  of the iterations. Feature expectations are exact (`visitation`), never Monte Carlo. The
+  thesis leaves ``eps`` open; the default is twice the standard error of ``mu_hat``
+  (`feature_expectation_stderr`): nearer than that the demonstrations cannot tell policies
+  apart. The averaged ``w`` is a heuristic (Abbeel and Ng guarantee only the *mixture* of
+  policies): when the demonstrator is stochastic its ``mu_hat`` lies inside the set of
+  achievable feature expectations, late ``w^(i)`` are nearly arbitrary directions, and the
+  result depends on ``eps`` and on ``pi^(0)``; ``output="nearest"`` returns instead the
+  ``w^(i)`` whose optimal policy came nearest ``mu_hat``.
 
 Arrays keep the dtype they are given (float32 by default in JAX; float64 under x64).
 
@@ -45,6 +52,7 @@ Letters: S states, A actions, F features, N demonstrations, T steps, M projectio
 from __future__ import annotations
 
 import warnings
+import weakref
 from functools import partial
 from typing import NamedTuple
 
@@ -57,7 +65,8 @@ from coadapt.errors import ConvergenceWarning, InputError
 
 _HI = jax.lax.Precision.HIGHEST
 OPTIMIZERS = ("lbfgs", "adam")
-"""`maxent_irl` optimisers: optax's L-BFGS (zoom line search) or Adam."""
+"""`maxent_irl` optimisers: optax's L-BFGS (a backtracking line search that accepts changes within
+rounding of the objective) or Adam."""
 OUTPUTS = ("second-half", "nearest")
 """`projection_irl` rewards: ``second-half``, the mean of ``w^(i)`` over the second half of the
 iterations (the thesis); ``nearest``, the ``w^(i)`` whose optimal policy's feature expectations
@@ -177,8 +186,9 @@ class ProjectionResult(NamedTuple):
     """The result of `projection_irl` (float64 NumPy; ``M`` policies after the random one).
 
     Attributes:
-      weights: ``[F]`` the mean of ``w^(i)`` over the second half of the iterations
-        (``i > M // 2``; ``w^(1)`` when the random policy already met ``eps``).
+      weights: ``[F]`` the reward: the mean of ``w^(i)`` over the second half of the iterations
+        (``i > M // 2``; ``output="second-half"``), or the ``w^(i)`` whose ``mu^(i)`` lies nearest
+        ``mu_hat`` (``output="nearest"``); ``w^(1)`` when the random policy already met ``eps``.
       weight_history: ``[M', F]`` every ``w^(i)`` (unit vectors; ``M' = M`` or ``M + 1``
         when the last one stopped the loop).
       distance: ``[M']`` ``t^(i) = |mu_hat - mu_bar^(i)|``.
@@ -228,13 +238,29 @@ def _concrete(*trees) -> bool:
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(trees))
 
 
+_CHECKED: dict = {}  # (leaf ids, atol) -> weak references to the leaves of an MDP that passed check_mdp
+
+
+def _already_checked(mdp: FiniteMDP, atol: float) -> bool:
+    refs = _CHECKED.get((tuple(map(id, mdp)), atol))
+    return refs is not None and all(r() is v for r, v in zip(refs, mdp))
+
+
+def _remember(mdp: FiniteMDP, atol: float) -> None:
+    if len(_CHECKED) > 64:  # forget the MDPs that no longer exist
+        for k in [k for k, refs in _CHECKED.items() if any(r() is None for r in refs)]:
+            del _CHECKED[k]
+    _CHECKED[(tuple(map(id, mdp)), atol)] = tuple(weakref.ref(v) for v in mdp)
+
+
 def check_mdp(mdp: FiniteMDP, *, atol: float = 1e-4) -> FiniteMDP:
     """Check a `FiniteMDP` and return it as JAX arrays (float arrays keep their dtype).
 
     Raises `coadapt.errors.InputError` naming the field and the first bad index: shapes,
     non-finite values, negative probabilities, valid rows of ``transition`` or ``initial``
     that do not sum to 1 (within ``atol``), a discount outside ``[0, 1)``, a live state
-    without a valid action.
+    without a valid action. The returned MDP's (immutable) arrays are remembered, so passing
+    it again skips the checks.
 
     Example:
       >>> m = FiniteMDP(np.ones((1, 1, 1)), np.zeros((1, 1, 2)), 0.9, np.ones(1), np.zeros(1, bool), np.ones((1, 1), bool))
@@ -247,7 +273,7 @@ def check_mdp(mdp: FiniteMDP, *, atol: float = 1e-4) -> FiniteMDP:
     """
     if not isinstance(mdp, FiniteMDP):
         raise InputError(f"expected a FiniteMDP, got {type(mdp).__name__}")
-    if not _concrete(mdp):
+    if not _concrete(mdp) or _already_checked(mdp, atol):
         return mdp
     p, phi, rho = (np.asarray(a) for a in (mdp.transition, mdp.features, mdp.initial))
     term, valid = np.asarray(mdp.terminal), np.asarray(mdp.valid)
@@ -286,7 +312,9 @@ def check_mdp(mdp: FiniteMDP, *, atol: float = 1e-4) -> FiniteMDP:
         raise InputError(f"FiniteMDP.valid[{stuck[0]}]: a non-terminal state without a valid action")
     if (rho < 0).any() or abs(rho.sum() - 1.0) > atol:
         raise InputError(f"FiniteMDP.initial: must be a distribution (non-negative, sum 1), sums to {rho.sum():.6g}")
-    return FiniteMDP(*(jnp.asarray(v) for v in mdp))
+    out = FiniteMDP(*(v if isinstance(v, jax.Array) else jnp.asarray(v) for v in mdp))
+    _remember(out, atol)
+    return out
 
 
 def _check_weights(mdp: FiniteMDP, weights, where: str):
@@ -297,7 +325,7 @@ def _check_weights(mdp: FiniteMDP, weights, where: str):
         raise InputError(f"{where}: weights must have shape [F] = ({mdp.num_features},), got {w.shape}")
     if not np.isfinite(w).all():
         raise InputError(f"{where}: weights must be finite, got {w.tolist()}")
-    return jnp.asarray(w, dtype=jnp.result_type(mdp.features))
+    return w
 
 
 def check_trajectories(mdp: FiniteMDP, demos: Trajectories, *, prefix: bool = True) -> Trajectories:
@@ -447,11 +475,13 @@ _soft_fixed_point.defvjp(_soft_fixed_point_fwd, _soft_fixed_point_bwd)
 
 
 def _as_arrays(mdp: FiniteMDP, weights):
+    """Inside the jitted kernels: the discount and the weights in the features' dtype."""
     dtype = jnp.result_type(mdp.features)
     return mdp._replace(discount=jnp.asarray(mdp.discount, dtype)), jnp.asarray(weights, dtype)
 
 
 def _soft_values(mdp: FiniteMDP, w, tol, max_iterations):
+    mdp, w = _as_arrays(mdp, w)
     reward = _reward(mdp, w)
     v, it, res = _soft_fixed_point(reward, mdp.transition, mdp.discount, mdp.valid, mdp.terminal,
                                    jnp.asarray(tol, reward.dtype), max_iterations)
@@ -463,6 +493,7 @@ def _soft_values(mdp: FiniteMDP, w, tol, max_iterations):
 
 
 def _hard_values(mdp: FiniteMDP, w, tol, max_iterations):
+    mdp, w = _as_arrays(mdp, w)
     reward = _reward(mdp, w)
     v, it, res = _iterate(_hard_backup, reward, mdp.transition, mdp.discount, mdp.valid, mdp.terminal,
                           jnp.asarray(tol, reward.dtype), max_iterations)
@@ -473,6 +504,8 @@ def _hard_values(mdp: FiniteMDP, w, tol, max_iterations):
 
 
 def _visitation(mdp: FiniteMDP, policy):
+    mdp, _ = _as_arrays(mdp, 0.0)
+    policy = jnp.asarray(policy, mdp.discount.dtype)
     d = _occupancy(_policy_matrix(policy, mdp.transition, mdp.terminal), mdp.discount,
                    jnp.asarray(mdp.initial, policy.dtype))
     sa = jnp.where(mdp.terminal[:, None], jnp.zeros((), policy.dtype), d[:, None] * policy)
@@ -485,12 +518,12 @@ _visitation_jit = jax.jit(_visitation)
 
 
 def _count(n, where: str):
-    """A positive iteration cap as an int32 array (traced, so another cap compiles nothing)."""
+    """A positive iteration cap, checked (passed to the kernels traced: another cap compiles nothing)."""
     if not _concrete(n):
         return n
     if int(n) < 1 or int(n) != n:
         raise InputError(f"{where}: max_iterations must be a positive integer, got {n}")
-    return jnp.asarray(int(n), jnp.int32)
+    return int(n)
 
 
 def _warn_values(result: Values, what: str, max_iterations: int) -> None:
@@ -528,7 +561,7 @@ def value_iteration(mdp: FiniteMDP, weights, *, tol: float = 1e-6, max_iteration
       ([1.0, 0.0], [0.0, 1.0])
     """
     mdp = check_mdp(mdp)
-    mdp, w = _as_arrays(mdp, _check_weights(mdp, weights, "value_iteration"))
+    w = _check_weights(mdp, weights, "value_iteration")
     out = _hard_jit(mdp, w, tol, _count(max_iterations, "value_iteration"))
     _warn_values(out, "value_iteration", max_iterations)
     return out
@@ -563,7 +596,7 @@ def soft_value_iteration(mdp: FiniteMDP, weights, *, tol: float = 1e-6, max_iter
       (1.38629, [0.25, 0.75])
     """
     mdp = check_mdp(mdp)
-    mdp, w = _as_arrays(mdp, _check_weights(mdp, weights, "soft_value_iteration"))
+    w = _check_weights(mdp, weights, "soft_value_iteration")
     out = _soft_jit(mdp, w, tol, _count(max_iterations, "soft_value_iteration"))
     _warn_values(out, "soft_value_iteration", max_iterations)
     return out
@@ -574,7 +607,6 @@ def _policy_probs(mdp: FiniteMDP, policy):
     if not _concrete(policy):
         return policy
     pol = np.asarray(policy)
-    dtype = jnp.result_type(mdp.features)
     if pol.shape == (mdp.num_states,) and np.issubdtype(pol.dtype, np.integer):
         if ((pol < 0) | (pol >= mdp.num_actions)).any():
             raise InputError(f"visitation: policy actions must lie in [0, {mdp.num_actions})")
@@ -591,7 +623,7 @@ def _policy_probs(mdp: FiniteMDP, policy):
     bad = np.flatnonzero(live & ((np.abs(sums - 1.0) > 1e-4) | (pol < 0).any(axis=1)))
     if bad.size:
         raise InputError(f"visitation: policy[{bad[0]}] is not a distribution (sums to {sums[bad[0]]:.6g})")
-    return jnp.asarray(pol, dtype)
+    return pol
 
 
 def visitation(mdp: FiniteMDP, policy) -> Visitation:
@@ -616,7 +648,6 @@ def visitation(mdp: FiniteMDP, policy) -> Visitation:
       [2.0]
     """
     mdp = check_mdp(mdp)
-    mdp, _ = _as_arrays(mdp, jnp.zeros(mdp.num_features))
     return _visitation_jit(mdp, _policy_probs(mdp, policy))
 
 
@@ -733,13 +764,13 @@ def demo_log_likelihood(mdp: FiniteMDP, weights, demos: Trajectories, *, tol: fl
     """
     mdp = check_mdp(mdp)
     demos = check_trajectories(mdp, demos)
-    mdp, w = _as_arrays(mdp, _check_weights(mdp, weights, "demo_log_likelihood"))
+    w = _check_weights(mdp, weights, "demo_log_likelihood")
     gamma = float(mdp.discount)
     disc = gamma ** np.arange(demos.state.shape[1], dtype=np.float64)
     live = demos.mask & ~np.asarray(mdp.terminal)[demos.state]
     rows = max(int(demos.mask.any(axis=1).sum()), 1)
-    weight = jnp.asarray(np.where(live, disc[None, :], 0.0) / rows, w.dtype)
-    return _demo_ll_jit(mdp, w, jnp.asarray(demos.state), jnp.asarray(demos.action), weight, tol,
+    weight = np.where(live, disc[None, :], 0.0) / rows
+    return _demo_ll_jit(mdp, w, demos.state, demos.action, weight, tol,
                         _count(max_iterations, "demo_log_likelihood"))
 
 
@@ -747,6 +778,8 @@ def demo_log_likelihood(mdp: FiniteMDP, weights, demos: Trajectories, *, tol: fl
 
 
 def _dual(mdp, w, mu_demo, l2, tol, max_iterations):
+    mdp, w = _as_arrays(mdp, w)
+    mu_demo = jnp.asarray(mu_demo, w.dtype)
     reward = _reward(mdp, w)
     v, _, _ = _soft_fixed_point(reward, mdp.transition, mdp.discount, mdp.valid, mdp.terminal,
                                 jnp.asarray(tol, reward.dtype), max_iterations)
@@ -755,6 +788,8 @@ def _dual(mdp, w, mu_demo, l2, tol, max_iterations):
 
 
 def _analytic_gradient(mdp, w, mu_demo, l2, tol, max_iterations):
+    mdp, w = _as_arrays(mdp, w)
+    mu_demo = jnp.asarray(mu_demo, w.dtype)
     values = _soft_values(mdp, w, tol, max_iterations)
     mu = _visitation(mdp, values.policy).features
     return mu_demo - mu - l2 * w, mu
@@ -766,10 +801,7 @@ _analytic_jit = jax.jit(_analytic_gradient)
 
 def _prepare(mdp, weights, mu_demo, where):
     mdp = check_mdp(mdp)
-    w = _check_weights(mdp, weights, where)
-    mdp, w = _as_arrays(mdp, w)
-    mu = _check_weights(mdp, mu_demo, where + " (mu_demo)")
-    return mdp, w, jnp.asarray(mu, w.dtype)
+    return mdp, _check_weights(mdp, weights, where), _check_weights(mdp, mu_demo, where + " (mu_demo)")
 
 
 def maxent_objective(mdp: FiniteMDP, weights, mu_demo, *, l2: float = 0.0, tol: float = 1e-6,
@@ -812,6 +844,9 @@ def maxent_gradient(mdp: FiniteMDP, weights, mu_demo, *, l2: float = 0.0, tol: f
 def _maxent_fit(mdp, mu_demo, w0, l2, learning_rate, gtol, vi_tol, optimizer, max_iterations, vi_max_iterations):
     """The optimiser loop: evaluate ``(value, grad)`` at ``w_j``; stop there if ``|grad| <= gtol``, ``j`` is
     the cap or the last step stalled; else step to ``w_{j+1}``. One traced gradient, so one compile of it."""
+    mdp, w0 = _as_arrays(mdp, w0)
+    mu_demo = jnp.asarray(mu_demo, w0.dtype)
+
     def loss(w):
         return -_dual(mdp, w, mu_demo, l2, vi_tol, vi_max_iterations)
 
@@ -899,12 +934,10 @@ def maxent_irl(
         raise InputError(f"maxent_irl: need l2 >= 0, gtol > 0, learning_rate > 0, max_iterations >= 1 "
                          f"(got {l2}, {gtol}, {learning_rate}, {max_iterations})")
     mu_demo = empirical_feature_expectations(mdp, demos)
-    w0 = jnp.zeros(mdp.num_features) if init is None else init
+    w0 = np.zeros(mdp.num_features) if init is None else init
     mdp, w0, mu_demo = _prepare(mdp, w0, mu_demo, "maxent_irl")
-    dtype = w0.dtype
-    out = _maxent_fit(mdp, mu_demo, w0, jnp.asarray(l2, dtype), jnp.asarray(learning_rate, dtype),
-                      jnp.asarray(gtol, dtype), jnp.asarray(vi_tol, dtype), optimizer, _count(max_iterations, "maxent_irl"),
-                      _count(vi_max_iterations, "maxent_irl (vi_max_iterations)"))
+    out = _maxent_fit(mdp, mu_demo, w0, float(l2), float(learning_rate), float(gtol), float(vi_tol), optimizer,
+                      _count(max_iterations, "maxent_irl"), _count(vi_max_iterations, "maxent_irl (vi_max_iterations)"))
     if not bool(out.converged):
         warnings.warn(f"maxent_irl: not converged after {int(out.iterations)} iterations: |grad|_inf = "
                       f"{float(out.grad_norm):.3g} > gtol = {gtol:g} (feature gap {float(out.feature_gap):.3g}); "
@@ -916,11 +949,9 @@ def maxent_irl(
 
 
 def _best_response(mdp, w, tol, max_iterations):
-    values = _hard_values(mdp, w, tol, max_iterations)
-    return jnp.argmax(values.policy, axis=1), _visitation(mdp, values.policy).features, values.converged
-
-
-_best_response_jit = jax.jit(_best_response)
+    """The optimal policy of ``w`` and its feature expectations, by the two compiled kernels."""
+    values = _hard_jit(mdp, w, tol, max_iterations)
+    return jnp.argmax(values.policy, axis=1), _visitation_jit(mdp, values.policy).features, values.converged
 
 
 def _affine_minimiser(points):
@@ -1011,8 +1042,10 @@ def projection_irl(
     4. ``pi^(i)``: the optimal policy of ``R = phi . w^(i)`` (`value_iteration`); ``mu^(i)``
        exactly (`visitation`). Back to 2.
 
-    The reward is the mean of the ``w^(i)`` whose policies were computed, over the second half
-    of the iterations (``i > M // 2``). The loop also ends when the new optimal policy cannot
+    The reward (``output="second-half"``, the thesis) is the mean of the ``w^(i)`` whose
+    policies were computed, over the second half of the iterations (``i > M // 2``);
+    ``output="nearest"`` (not in the thesis) takes the ``w^(i)`` whose ``mu^(i)`` lies nearest
+    ``mu_hat`` (see the module docstring for why). The loop also ends when the new optimal policy cannot
     bring the hull nearer (``w . (mu^(i) - mu_bar) <= 0``): then ``t`` is the distance from
     ``mu_hat`` to every policy's feature expectations and no iteration can lower it
     (``stationary``). A `coadapt.errors.ConvergenceWarning` when it ends with ``t > eps``.
@@ -1021,9 +1054,10 @@ def projection_irl(
       mdp: the `FiniteMDP`.
       demos: the demonstrations (`Trajectories`); ``mdp.initial`` should be their first states.
       key: PRNG key for ``pi^(0)``.
-      eps: the stopping distance.
+      eps: the stopping distance (default: twice the norm of `feature_expectation_stderr`).
       max_iterations: the most policies after ``pi^(0)``.
       hull: ``"exact"`` or ``"segment"`` (`HULLS`).
+      output: ``"second-half"`` or ``"nearest"`` (`OUTPUTS`).
       vi_tol, vi_max_iterations: the value iteration's tolerance and sweeps.
 
     Returns:
@@ -1047,13 +1081,10 @@ def projection_irl(
     mu_demo = np.asarray(empirical_feature_expectations(mdp, demos), np.float64)
     if eps is None:
         eps = 2.0 * float(np.linalg.norm(feature_expectation_stderr(mdp, demos)))
-    mdp, _ = _as_arrays(mdp, jnp.zeros(mdp.num_features))
-    dtype = jnp.result_type(mdp.features)
     sweeps = _count(vi_max_iterations, "projection_irl (vi_max_iterations)")
     pi0 = _random_policy(mdp.valid, mdp.terminal, key)
     policies = [pi0]
-    mus = [np.asarray(_visitation_jit(mdp, jax.nn.one_hot(jnp.asarray(pi0), mdp.num_actions, dtype=dtype)).features,
-                      np.float64)]
+    mus = [np.asarray(_visitation_jit(mdp, np.eye(mdp.num_actions)[pi0]).features, np.float64)]
     lam = np.ones(1)
     weights, dists = [], []
     scale = max(1.0, float(np.abs(mu_demo).max()))
@@ -1078,7 +1109,7 @@ def projection_irl(
             break
         if len(policies) > int(max_iterations):
             break
-        pol, mu, ok = _best_response_jit(mdp, jnp.asarray(w, dtype), jnp.asarray(vi_tol, dtype), sweeps)
+        pol, mu, ok = _best_response(mdp, w, float(vi_tol), sweeps)
         if not bool(ok):
             warnings.warn("projection_irl: value iteration did not converge; raise vi_max_iterations",
                           ConvergenceWarning, stacklevel=2)
