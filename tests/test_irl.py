@@ -116,7 +116,7 @@ def test_value_iteration_float32_within_1e_4(rng):
 
 
 def test_soft_value_iteration_matches_numpy(rng, x64):
-    mdp = _random_mdp(rng, num_s=4, num_a=3)
+    mdp = _random_mdp(rng, num_a=3)
     w = rng.normal(size=2)
     q_ref, v_ref, pi_ref = _np_soft_vi(mdp, w)
     out = irl.soft_value_iteration(mdp, w, tol=1e-13)
@@ -130,12 +130,12 @@ def test_soft_value_iteration_matches_numpy(rng, x64):
 
 
 def test_visitation_equals_forward_propagation(rng, x64):
-    mdp = _random_mdp(rng, num_s=4, num_a=3, num_f=3)
+    mdp = _random_mdp(rng, num_a=3, num_f=3)
     valid, live = np.asarray(mdp.valid), ~np.asarray(mdp.terminal)
-    pi = rng.dirichlet(np.ones(3), size=4) * valid
+    pi = rng.dirichlet(np.ones(3), size=3) * valid
     pi /= pi.sum(axis=1, keepdims=True)
     p = np.asarray(mdp.transition)
-    dist, d = np.asarray(mdp.initial, np.float64), np.zeros(4)
+    dist, d = np.asarray(mdp.initial, np.float64), np.zeros(3)
     for t in range(800):  # sum_t gamma^t P(s_t = s), nothing leaves the terminal state
         d += float(mdp.discount) ** t * dist
         dist = np.einsum("s,sa,sat->t", dist * live, pi, p)
@@ -146,7 +146,7 @@ def test_visitation_equals_forward_propagation(rng, x64):
     np.testing.assert_allclose(out.features, np.einsum("sa,saf->f", sa, mdp.features), atol=1e-12)
     # mu . w is the policy's value from the start distribution (a deterministic policy)
     w = rng.normal(size=3)
-    actions = np.array([0, 0, 2, 0])
+    actions = np.array([2, 0, 1])
     value = np.asarray(mdp.initial) @ _np_policy_value(mdp, w, actions)
     np.testing.assert_allclose(irl.visitation(mdp, actions).features @ w, value, atol=1e-12)
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from coadapt.errors import InputError
@@ -160,7 +161,7 @@ def human_probs_from_counts(d: Decisions, z, r, h_next, mask, *, smoothing: floa
 
 
 def type_mdp(d: Decisions, human_probs, features=None) -> FiniteMDP:
-    """The robot's MDP against one human type (module docstring), float64.
+    """The robot's MDP against one human type (module docstring), checked, as JAX arrays.
 
     Args:
       d: place-and-drill's `Decisions`.
@@ -258,8 +259,6 @@ def fit_type_rewards(task, sessions, participant_types, key, *, method: str = "m
       >>> bool(out.weights[1, unsafe] / abs(out.weights[1]).sum() < out.weights[0, unsafe] / abs(out.weights[0]).sum())
       True
     """
-    import jax
-
     if method not in METHODS:
         raise InputError(f"fit_type_rewards: method {method!r} (expected one of: {', '.join(METHODS)})")
     types = np.asarray(participant_types).reshape(-1)
