@@ -252,3 +252,26 @@ def test_cli_refuses_bad_options(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert os.listdir(tmp_path) == []
+
+
+# --- the held-out study's pieces --------------------------------------------------------------
+
+
+def test_one_type_fit_is_hard_em_with_one_type():
+    from coadapt.models.types_data import count_tokens
+    from coadapt.models.types_em import hard_em
+    from coadapt.studies.overcooked import one_type_fit, point_log_likelihood, posterior_predictive
+
+    tokens = [[0, 1, 2, 3, 0, 1], [2, 3, 2, 3, 0, 0], [1, 1, 0, 3, 2, 2]]
+    counts = count_tokens(tokens, [[True] * 6, [True] * 6, [True] * 4 + [False] * 2], [0, 1, 2], 3, 4)
+    em = hard_em(counts, 1, seed=0, restarts=1, smoothing=0.1)
+    w, start, transition = one_type_fit(counts, smoothing=0.1)
+    np.testing.assert_allclose(start, em.start, atol=1e-6)
+    np.testing.assert_allclose(transition, em.transition, atol=1e-6)
+    ll = point_log_likelihood(counts, w, start, transition)
+    by_hand = ((np.log(start[0])[None] * counts.start).sum(1)
+               + (np.log(transition[0])[None] * counts.transitions).sum((1, 2)))
+    np.testing.assert_allclose(ll, by_hand, rtol=1e-5)
+    # the predictive of identical draws is their likelihood; of two draws, the log of the mean
+    np.testing.assert_allclose(posterior_predictive(np.stack([ll, ll, ll])), ll, rtol=1e-12)
+    np.testing.assert_allclose(posterior_predictive(np.log([[0.1], [0.3]])), np.log([0.2]), rtol=1e-12)

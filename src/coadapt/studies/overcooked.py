@@ -12,9 +12,9 @@ Models, each a mixture of first-order Markov chains over the tokens:
   ``smoothing`` (`one_type_fit`: hard EM's ``K = 1`` fit);
 * **hard EM** -- `coadapt.models.types_em.select_num_types`: hard EM for ``K = 1 .. k_max``,
   ``K`` chosen by BIC; scored with its weights, ``p(c) = sum_k w_k p(c | type k)``;
-* **Bayesian mixture** -- `coadapt.models.types_mixture.mixture_model` with the same ``K``,
-  sampled by NUTS from the hard-EM fit (`types_mixture.initial_params`), scored by its
-  posterior predictive.
+* **Bayesian mixture** -- the registered model ``types`` (`coadapt.models.types_mixture`)
+  with the same ``K``, fitted by ``coadapt.inference.fit(..., model="types")`` (NUTS, chains
+  started from hard EM), scored by its posterior predictive.
 
 The held-out score of a test participant ``i`` with counts ``c_i`` and ``n_i`` tokens (every
 token is scored: the first by the start distribution, the rest by the transitions) is
@@ -37,7 +37,7 @@ import time
 import numpy as np
 
 HEADER = ("layout", "train P", "test P", "test tokens", "K (BIC)", "one type", "hard EM", "Bayesian mixture",
-          "R-hat", "ESS", "seconds")
+          "beat one type (EM, Bayes)", "R-hat", "ESS", "divergences", "seconds")
 
 
 def token_counts(counts) -> np.ndarray:
@@ -101,34 +101,37 @@ def one_type_fit(counts, smoothing: float = 0.1):
     return np.ones(1), (start / start.sum())[None], transition[None]
 
 
-def bayes_draws(counts, num_types: int, *, seed: int = 0, num_warmup: int = 400, num_samples: int = 400,
-                num_chains: int = 2, concentration: float = 1.0, target_accept: float = 0.8, restarts: int = 20):
-    """NUTS draws of `types_mixture.mixture_model` on ``counts``, chains started near hard EM.
+def bayes_draws(sessions, task, num_types: int, *, seed: int = 0, num_warmup: int = 400, num_samples: int = 400,
+                num_chains: int = 2, concentration: float = 1.0, target_accept: float = 0.8):
+    """Posterior draws of the Bayesian mixture: ``coadapt.inference.fit(sessions, task, model="types")``.
 
-    Chains run vectorised (one device). The convergence check uses a label-invariant
-    quantity, the summed log-likelihood of ``counts`` per draw (the chains' types are
-    permuted differently, so per-type sites would mix labels).
+    NUTS, every chain started near hard EM and the draws relabelled against it (the
+    pipeline's ``types`` hooks). The convergence check here uses a label-invariant quantity,
+    the summed log-likelihood of the fitted participants per draw, beside the pipeline's own
+    verdict (``converged``: R-hat, ESS and divergences over every site, which a
+    `coadapt.errors.ConvergenceWarning` also reports).
 
     Returns:
       ``(draws, diagnostics)``: ``weights [D, K]``, ``start [D, K, V]``, ``transition [D, K, V, V]``
-      with ``D = num_chains * num_samples``; ``{"r_hat", "ess", "divergences"}``.
+      with ``D = num_chains * num_samples``; ``{"r_hat", "ess", "divergences", "converged"}``.
     """
-    import jax
     from numpyro.diagnostics import effective_sample_size, split_gelman_rubin
-    from numpyro.infer import MCMC, NUTS
 
-    from coadapt.models.types_mixture import initial_params, mixture_model, participant_log_likelihood
+    from coadapt.inference import fit
+    from coadapt.models.types_data import joint_counts
+    from coadapt.models.types_mixture import SITES, participant_log_likelihood
 
-    init = initial_params(counts, num_types, num_chains, seed=seed, restarts=restarts)
-    mcmc = MCMC(NUTS(mixture_model, target_accept_prob=target_accept), num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
-                chain_method="vectorized", progress_bar=False)
-    mcmc.run(jax.random.PRNGKey(seed), counts, num_types=num_types, concentration=concentration,
-             init_params=init, extra_fields=("diverging",))
-    draws = {k: np.asarray(v) for k, v in mcmc.get_samples().items()}
-    total = np.asarray(participant_log_likelihood(counts, draws)).sum(axis=1).reshape(num_chains, num_samples)
+    idata = fit(sessions, task, model="types", num_types=int(num_types), concentration=float(concentration),
+                chains=num_chains, draws=num_samples, warmup=num_warmup, target_accept_prob=target_accept, seed=seed,
+                progress=False, step_log_likelihood=False, prior_draws=0)
+    post = idata.posterior
+    draws = {k: np.asarray(post[k].values).reshape(-1, *post[k].shape[2:]) for k in SITES}
+    total = np.asarray(participant_log_likelihood(joint_counts(sessions, task), draws)).sum(axis=1)
+    total = total.reshape(num_chains, num_samples)
     diagnostics = {"r_hat": float(split_gelman_rubin(total)) if num_chains > 1 else float("nan"),
                    "ess": float(effective_sample_size(total)),
-                   "divergences": int(np.asarray(mcmc.get_extra_fields()["diverging"]).sum())}
+                   "divergences": int(np.asarray(idata.sample_stats["diverging"]).sum()),
+                   "converged": bool(post.attrs.get("converged", False))}
     return draws, diagnostics
 
 
@@ -165,7 +168,7 @@ def heldout_layout(train, test, task, *, k_max: int = 4, seed: int = 0, restarts
               "hard_em": point_log_likelihood(test_counts, best.weights, best.start, best.transition) / tokens}
     diagnostics = {}
     if bayes:
-        draws, diagnostics = bayes_draws(fit_counts, best.num_types, seed=seed, restarts=restarts, **nuts)
+        draws, diagnostics = bayes_draws(train, task, best.num_types, seed=seed, **nuts)
         scores["bayes"] = posterior_predictive(participant_log_likelihood(test_counts, draws)) / tokens
     return {
         "train_participants": int(fit_counts.num_participants),
@@ -216,22 +219,33 @@ def heldout_comparison(layouts=None, *, k_max: int = 4, seed: int = 0, bayes: bo
 def format_table(result: dict) -> str:
     """A Markdown table of `heldout_comparison`'s result: mean nats per token on the test trials.
 
+    ``beat one type``: how many test participants score higher than under the one-type model.
+
     Example:
-      >>> row = {"train_participants": 16, "test_participants": 16, "test_tokens": 38504, "num_types": 2,
-      ...        "one_type": -1.05791, "hard_em": -1.0537, "bayes": None, "diagnostics": {}, "seconds": 3.0}
-      >>> print(format_table({"layouts": {"cramped_room": row}}))
-      | layout | train P | test P | test tokens | K (BIC) | one type | hard EM | Bayesian mixture | R-hat | ESS | seconds |
-      |---|---|---|---|---|---|---|---|---|---|---|
-      | cramped_room | 16 | 16 | 38504 | 2 | -1.0579 | -1.0537 | - | - | - | 3 |
+      >>> row = {"train_participants": 16, "test_participants": 2, "test_tokens": 4800, "num_types": 2,
+      ...        "one_type": -1.05791, "hard_em": -1.0537, "bayes": None, "diagnostics": {}, "seconds": 3.0,
+      ...        "per_participant": {"one_type": [-1.1, -1.0], "hard_em": [-1.0, -1.01]}}
+      >>> print(format_table({"layouts": {"cramped_room": row}}).replace(" |", "|"))
+      | layout| train P| test P| test tokens| K (BIC)| one type| hard EM| Bayesian mixture| beat one type (EM, Bayes)| R-hat| ESS| divergences| seconds|
+      |---|---|---|---|---|---|---|---|---|---|---|---|---|
+      | cramped_room| 16| 2| 4800| 2| -1.0579| -1.0537| -| 1/2, -| -| -| -| 3|
     """
     def number(value, digits=4):
         return "-" if value is None or value != value else f"{value:.{digits}f}"
+
+    def wins(row, model):
+        scores = row["per_participant"]
+        if model not in scores:
+            return "-"
+        return f"{int(np.sum(np.asarray(scores[model]) > np.asarray(scores['one_type'])))}/{len(scores['one_type'])}"
 
     lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
     for name, row in result["layouts"].items():
         d = row.get("diagnostics") or {}
         cells = [name, row["train_participants"], row["test_participants"], row["test_tokens"], row["num_types"],
                  number(row["one_type"]), number(row["hard_em"]), number(row["bayes"]),
-                 number(d.get("r_hat"), 3), number(d.get("ess"), 0), number(row["seconds"], 0)]
+                 f"{wins(row, 'hard_em')}, {wins(row, 'bayes')}",
+                 number(d.get("r_hat"), 3), number(d.get("ess"), 0), d.get("divergences", "-"),
+                 number(row["seconds"], 0)]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     return "\n".join(lines)
