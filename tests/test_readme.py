@@ -54,7 +54,7 @@ def test_readme_command_lines_run_in_order(tmp_path, monkeypatch, capsys, skip):
         rc = main(argv + ["--quiet"] if argv[0] not in ("models",) else argv)
         assert rc == 0, command
         outputs[command] = capsys.readouterr().out
-    for name in ("logs.csv", "truth.json", "post.nc", "post.json", "post-svi.nc", "table.pomdpx"):
+    for name in ("logs.csv", "truth.json", "post.nc", "post.json", "post-svi.nc", "table.pomdpx", "types.nc"):
         assert (tmp_path / name).exists(), name
     assert json.loads((tmp_path / "post.json").read_text())["converged"] is True
     plan = json.loads(next(v for c, v in outputs.items() if c.startswith("coadapt plan")))
@@ -62,3 +62,11 @@ def test_readme_command_lines_run_in_order(tmp_path, monkeypatch, capsys, skip):
     compare = next(v for c, v in outputs.items() if c.startswith("coadapt compare"))
     assert "k=3" in compare and "null" in compare
     assert "bam" in next(v for c, v in outputs.items() if c.startswith("coadapt models"))
+    types = json.loads((tmp_path / "types.json").read_text())
+    truth = json.loads((tmp_path / "types-truth.json").read_text())["type"]
+    assert types["n_types"] == 2 and set(types["criterion"]) == {"1", "2", "3"}
+    named = {}
+    for pid, entry in types["participants"].items():
+        named.setdefault(truth[pid], set()).add(entry["type"])
+    assert all(len(v) == 1 for v in named.values()) and named["efficient"] != named["safe"]
+    assert (tmp_path / "cramped_room.csv").exists()

@@ -334,8 +334,10 @@ def run_svi(model, key, data, *, options: dict | None = None, steps: int = 3000,
     arrays, static = split_static(data)
     opts = freeze(options)
     settings = dict(steps=int(steps), learning_rate=float(learning_rate), num_draws=int(draws))
+    # the guide fixes its parameters' shapes at its first init: one program per data shape
+    shapes = tuple((tuple(np.shape(a)), str(np.result_type(a))) for a in jax.tree_util.tree_leaves(arrays))
     prog = _program(lambda: _SviProgram(model, static, opts, **settings),
-                    ("svi", model, static, opts, tuple(sorted(settings.items()))))
+                    ("svi", model, static, opts, tuple(sorted(settings.items())), shapes))
     key_init, key_draw = jax.random.split(key)
     state = prog.init(key_init, arrays)
     if init_params is not None:
