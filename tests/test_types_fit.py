@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pytest
 
+from coadapt.errors import CriterionWarning
 from coadapt.inference import fit, fit_selected
 from coadapt.inference.runners import num_programs
 from coadapt.models import types_mixture
@@ -72,7 +73,9 @@ def test_type_slots_leave_the_posterior_unchanged(study):
 def test_selection_over_k_compiles_one_sampler_and_picks_two(study):
     logs, _ = study
     before = num_programs()
-    sel = fit_selected(logs, TASK, "types", k_max=3, method="svi", svi_steps=1500, draws=1000, seed=3, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CriterionWarning)  # 18 participants: a Pareto k may pass 0.7
+        sel = fit_selected(logs, TASK, "types", k_max=3, method="svi", svi_steps=1500, draws=1000, seed=3, progress=False)
     assert num_programs() - before <= 1
     assert sel.chosen == 2 and sorted(sel.criterion()) == ["1", "2", "3"]
     assert sel.table.loc[1, "elpd_loo"] < sel.table.loc[2, "elpd_loo"] - 20

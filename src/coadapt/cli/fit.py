@@ -125,7 +125,7 @@ def format_selection(selection) -> str:
     table = selection.table.copy()
     table["chosen"] = ["<-" if c else "" for c in table["chosen"]]
     return (f"model selection over {selection.option} by PSIS-LOO over participants (higher elpd_loo is better; "
-            f"the smallest {selection.option} within one standard error of the best is kept):\n"
+            f"the smallest {selection.option} within max(4, 2 dse) of the best is kept):\n"
             + table.to_string(float_format=lambda v: f"{v:.3f}"))
 
 

@@ -6,11 +6,11 @@ from coadapt.inference.fit import fit, settings
 from coadapt.inference.predictive import posterior_predictive, simulate_predictive
 from coadapt.inference.runners import Draws, chain_method, run_nuts, run_svi, svi_convergence
 from coadapt.inference.sbc import SBCResult, sbc, uniformity
-from coadapt.inference.select import Selection, fit_selected, loo_table, one_standard_error
+from coadapt.inference.select import Selection, fit_selected, loo_table, parsimonious
 from coadapt.inference.summary import convergence, diagnostics, summary, summary_json
 
 __all__ = [
-    "Draws", "SBCResult", "Selection", "fit_selected", "loo_table", "one_standard_error", "chain_method", "compare_k", "convergence", "diagnostics", "ess_bulk", "ess_tail", "fit",
+    "Draws", "SBCResult", "Selection", "fit_selected", "loo_table", "parsimonious", "chain_method", "compare_k", "convergence", "diagnostics", "ess_bulk", "ess_tail", "fit",
     "hdi", "mcse_mean", "mcse_sd", "null_fit", "posterior_predictive", "rhat", "run_nuts", "run_svi", "sbc",
     "settings", "simulate_predictive", "summary", "summary_json", "svi_convergence", "uniformity",
 ]

@@ -10,11 +10,12 @@ model whose `HumanModel.select` names an option gets the same. One criterion for
   Dirichlet concentrations of the ``V x V`` transition rows, and unlike BIC it accounts for
   the posterior, not a point estimate. It is reported for every value tried, with its
   standard error and the largest Pareto k.
-* **The one-standard-error rule**: the chosen value is the *smallest* whose ``elpd_loo``
-  lies within one standard error of the difference (``dse`` of `arviz.compare`) of the best.
-  Types beyond the true number are empty and predict as well as the true model, so the
-  best ``elpd_loo`` among them is noise; the rule keeps the simplest model the data cannot
-  tell from the best.
+* **Parsimony**: the chosen value is the *smallest* whose ``elpd_loo`` the data cannot tell
+  from the best's: behind it by less than ``max(4, 2 dse)``, with ``dse`` the standard error
+  of the difference (`arviz.compare`). Types beyond the true number are empty and predict
+  about as well as the true model, so the best ``elpd_loo`` among them is noise; differences
+  under 4 nats are small, and their standard errors unreliable (Sivula et al., 2022, on the
+  uncertainty of LOO differences), hence the floor.
 
 Each fit's convergence and Pareto-k warnings are collected into the table instead of being
 raised once per value; the chosen fit's are raised again (`ConvergenceWarning`, and
@@ -94,10 +95,21 @@ def loo_table(fits: dict) -> pd.DataFrame:
     return table
 
 
-def one_standard_error(table: pd.DataFrame):
-    """The smallest index whose ``elpd_loo`` is within ``dse`` of the best (see the module docstring)."""
+PARSIMONY_NATS = 4.0
+
+
+def parsimonious(table: pd.DataFrame):
+    """The smallest index whose ``elpd_loo`` is behind the best by less than ``max(4, 2 dse)`` (module docstring).
+
+    Example:
+      >>> import pandas as pd
+      >>> t = pd.DataFrame({"elpd_loo": [-570.7, -459.1, -458.6], "dse": [8.0, 0.4, 0.0]}, index=[1, 2, 3])
+      >>> parsimonious(t)
+      2
+    """
     best = table["elpd_loo"].max()
-    close = table.index[table["elpd_loo"] >= best - table["dse"] - 1e-12]
+    margin = np.maximum(PARSIMONY_NATS, 2 * table["dse"])
+    close = table.index[table["elpd_loo"] > best - margin]
     return min(close)
 
 
@@ -156,11 +168,11 @@ def fit_selected(sessions, task, model: str, *, over: str | None = None, values=
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     table = loo_table(fits)
     table["converged"] = [bool(fits[v].posterior.attrs.get("converged", 1)) for v in table.index]
-    chosen = one_standard_error(table)
+    chosen = parsimonious(table)
     table["chosen"] = [v == chosen for v in table.index]
     table.index.name = over
     best = fits[chosen]
-    idata_mod.set_attrs(best, selected_over=over, criterion="elpd_loo (PSIS-LOO over participants), one-SE rule",
+    idata_mod.set_attrs(best, selected_over=over, criterion="elpd_loo (PSIS-LOO over participants); the smallest value within max(4, 2 dse) of the best",
                         criterion_keys=np.asarray(table.index, np.float64),
                         criterion_values=np.asarray(table["elpd_loo"], np.float64),
                         criterion_se=np.asarray(table["se"], np.float64))

@@ -1,0 +1,24 @@
+"""Type-assignment accuracy under leave-one-out: hard EM against the Bayesian mixture (thesis Sec. 5.7).
+
+Two regimes: the thesis's (18 participants x 3 demonstrations, 5% deviations) and a hard one
+(1 demonstration each, 20% deviations). Prints one JSON object per regime with the accuracy of
+each method, the K each chose per study, and the calibration table of the assigned type's
+probability. Run: ``python benchmarks/types_accuracy.py [--studies 20] [--method nuts|svi]``.
+"""
+
+import argparse
+import json
+import time
+
+from coadapt.studies.types import accuracy_study
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--studies", type=int, default=20)
+parser.add_argument("--method", choices=["nuts", "svi"], default="nuts")
+args = parser.parse_args()
+fit_kwargs = dict(chains=2, draws=500, warmup=500) if args.method == "nuts" else dict(method="svi", svi_steps=1500, draws=1000)
+for name, regime in (("thesis: 3 demonstrations, 5% deviations", dict(num_demonstrations=3, deviation=0.05)),
+                     ("hard: 1 demonstration, 20% deviations", dict(num_demonstrations=1, deviation=0.2))):
+    t0 = time.perf_counter()
+    out = accuracy_study(args.studies, **regime, **fit_kwargs)
+    print(json.dumps({"regime": name, "bayes_method": args.method, "seconds": round(time.perf_counter() - t0, 1), **out}))
