@@ -78,6 +78,9 @@ def test_simulate_options_are_checked_before_any_work(tmp_path, capsys):
         (["--participants", "0"], "--participants 0"),
         (["--eps", "2"], "--eps 2"),
         (["--truth", str(tmp_path / "t.txt")], "--truth"),
+        (["--task", "overcooked-cramped_room"], "--task overcooked-cramped_room"),
+        (["--task", "place-and-drill", "--types", "efficient,lazy"], "--types"),
+        (["--task", "place-and-drill", "--deviation", "1.5"], "--deviation 1.5"),
     ]
     for extra, message in cases:
         argv = ["simulate", "--participants", "3", "--out", str(tmp_path / "x.csv"), "--quiet"] + extra

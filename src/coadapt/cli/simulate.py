@@ -31,6 +31,9 @@ def cmd_simulate(args) -> int:
         raise UsageError(f"--eps {args.eps}: must lie in [0, 1]")
     if task.name == "place-and-drill":
         return _simulate_demonstrations(args, task)
+    if not task.modes:
+        raise UsageError(f"--task {task.name}: simulate writes BAM sessions (tasks with modes, e.g. table-carrying) "
+                         "and place-and-drill demonstrations; this task has neither")
     try:
         key_alpha, key_sim = jax.random.split(jax.random.PRNGKey(args.seed))
         alpha = sample_alpha(args.alpha_dist, args.participants, key_alpha)
