@@ -14,3 +14,7 @@ __all__ = [
     "hdi", "mcse_mean", "mcse_sd", "null_fit", "posterior_predictive", "rhat", "run_nuts", "run_svi", "sbc",
     "settings", "simulate_predictive", "summary", "summary_json", "svi_convergence", "uniformity",
 ]
+
+from coadapt.inference.sbc_types import TypesTruth, invariant_quantities, simulate_types, types_sbc  # noqa: E402
+
+__all__ += ["TypesTruth", "invariant_quantities", "simulate_types", "types_sbc"]
