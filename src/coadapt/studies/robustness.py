@@ -123,8 +123,9 @@ deviations, eps 0 .. 0.5, exact evaluation; preference reward, mean over the lef
 * Monte Carlo (`evaluate_policy`, 2000 episodes) agrees with the exact values within its
   standard errors (|z| <= 1.9 on 8 checks with random waits); it took 270 s where the exact
   evaluation takes a few.
-* Time on a shared, loaded 2-core CPU: 270 s with SVI (the SVI program compiles in ~100 s,
-  then ~2 s a fold), 175-220 s with hard EM.
+* Time on a shared 2-core CPU (load 4-10): 205-270 s with SVI (its program compiles in
+  ~100 s, then ~2 s a fold), 96-220 s with hard EM; most of the rest is compilation (hard EM,
+  IRL, the solver, which recompiles per fold as the belief grid's classes change).
 
 Letters: P participants, F folds (left-out participants), E eps values, K types, Z decision states, R robot actions,
 H human actions, N tree nodes.
