@@ -154,7 +154,7 @@ def fit_selected(sessions, task, model: str, *, over: str | None = None, values=
         raise InputError("fit_selected: no values to try")
     if over in fit_kwargs:
         raise InputError(f"fit_selected: {over!r} is what is selected over; do not pass it")
-    pad = spec.select[3] if spec.select is not None and len(spec.select) > 3 and spec.select[0] == over else None
+    pad = spec.select[3] if spec.select is not None and spec.select[0] == over else None
     if pad is not None:  # every value in one compiled sampler (e.g. type slots)
         fit_kwargs = {**fit_kwargs, pad: max(values)}
     fits, problems = {}, {}

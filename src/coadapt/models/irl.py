@@ -686,16 +686,8 @@ def empirical_feature_expectations(mdp: FiniteMDP, demos: Trajectories) -> jax.A
       >>> empirical_feature_expectations(m, Trajectories([[0, 0], [0, 0]], [[0, 0], [0, 0]], [[True, True], [True, False]])).tolist()
       [1.25]
     """
-    mdp = check_mdp(mdp)
-    demos = check_trajectories(mdp, demos)
-    phi = np.asarray(mdp.features)
-    gamma = float(mdp.discount)
-    live = demos.mask & ~np.asarray(mdp.terminal)[demos.state]
-    disc = gamma ** np.arange(demos.state.shape[1], dtype=np.float64)
-    weight = np.where(live, disc[None, :], 0.0)
-    total = np.einsum("nt,ntf->f", weight, phi[demos.state, demos.action].astype(np.float64))
-    rows = max(int(demos.mask.any(axis=1).sum()), 1)
-    return jnp.asarray(total / rows, dtype=phi.dtype)
+    per, dtype = _per_demonstration_features(mdp, demos)
+    return jnp.asarray(per.sum(axis=0) / max(per.shape[0], 1), dtype=dtype)
 
 
 def feature_expectation_stderr(mdp: FiniteMDP, demos: Trajectories) -> np.ndarray:
@@ -710,16 +702,22 @@ def feature_expectation_stderr(mdp: FiniteMDP, demos: Trajectories) -> np.ndarra
       >>> feature_expectation_stderr(m, Trajectories([[0, 0], [0, 0]], [[0, 0], [0, 0]], [[True, True], [True, False]])).tolist()
       [0.25]
     """
+    per, _ = _per_demonstration_features(mdp, demos)
+    if per.shape[0] < 2:
+        return np.zeros(per.shape[1])
+    return per.std(axis=0, ddof=1) / np.sqrt(per.shape[0])
+
+
+def _per_demonstration_features(mdp: FiniteMDP, demos: Trajectories) -> np.ndarray:
+    """``(float64 [N', F], dtype)``: ``sum_t gamma^t phi(s_t, a_t)`` of each demonstration with a real
+    step, and the checked MDP's feature dtype."""
     mdp = check_mdp(mdp)
     demos = check_trajectories(mdp, demos)
     phi = np.asarray(mdp.features, np.float64)
     live = demos.mask & ~np.asarray(mdp.terminal)[demos.state]
     disc = float(mdp.discount) ** np.arange(demos.state.shape[1], dtype=np.float64)
     per = np.einsum("nt,ntf->nf", np.where(live, disc[None, :], 0.0), phi[demos.state, demos.action])
-    per = per[demos.mask.any(axis=1)]
-    if per.shape[0] < 2:
-        return np.zeros(phi.shape[2])
-    return per.std(axis=0, ddof=1) / np.sqrt(per.shape[0])
+    return per[demos.mask.any(axis=1)], np.asarray(mdp.features).dtype
 
 
 def initial_distribution(num_states: int, demos: Trajectories) -> np.ndarray:

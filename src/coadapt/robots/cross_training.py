@@ -3,8 +3,8 @@
 The model and its policy are `coadapt.models.mental_model`'s (`from_demonstrations` or
 the forward and rotation updates, then `solve`). For a **simultaneous** task (table
 carrying) the decision states are the world states, and the robot is a
-`coadapt.tasks.RobotPolicy` for `coadapt.tasks.simulate`: ``act(state, x, key) = policy[x]``.
-Its function is module-level and wrapped in `jax.tree_util.Partial` with the policy as a
+`coadapt.tasks.RobotPolicy` for `coadapt.tasks.simulate`: ``act(state, x, key) = policy[x]``,
+the task's `coadapt.tasks.state_table_robot` (as the Fixed robot), whose policy is a pytree
 leaf, so a new policy does not recompile the simulator. A **human-first** task
 (place-and-drill) does not fit that simulator; play the policy there with
 `coadapt.robots.decision_rollout.rollout_decisions`.
@@ -12,24 +12,11 @@ leaf, so a new policy does not recompile the simulator. A **human-first** task
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
-from jax.tree_util import Partial
 
 from coadapt.errors import InputError
+from coadapt.tasks.robots import state_table_robot
 from coadapt.tasks.simulate import RobotPolicy
-
-
-def _zero(key):
-    return jnp.zeros((), jnp.int32)
-
-
-def _same(state, *_):
-    return state
-
-
-def _act(policy, state, x, key):
-    return policy[x]
 
 
 def cross_training_robot(model_policy, decisions, task) -> RobotPolicy:
@@ -73,5 +60,4 @@ def cross_training_robot(model_policy, decisions, task) -> RobotPolicy:
     if policy.shape != (task.num_states,) or policy.dtype.kind not in "iu" or (policy < 0).any() or (policy >= num_r).any():
         raise InputError(f"cross_training_robot: model_policy must be int robot actions in [0, {num_r}) of shape "
                          f"[{task.num_states}], got {policy.dtype} of shape {list(policy.shape)}")
-    return RobotPolicy(init=Partial(_zero), start=Partial(_same), act=Partial(_act, jnp.asarray(policy, jnp.int32)),
-                       update=Partial(_same))
+    return state_table_robot(policy)

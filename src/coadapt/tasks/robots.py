@@ -26,6 +26,21 @@ def _act_by_state(actions, state, x, key):
     return actions[x]
 
 
+def state_table_robot(actions) -> RobotPolicy:
+    """A stateless robot that takes ``actions[x]`` in world state ``x`` (int ``[X]``).
+
+    The Fixed robot (one mode's actions) and the Cross-training robot (its mental model's
+    policy) are both this robot.
+
+    Example:
+      >>> robot = state_table_robot([1, 0, 1])
+      >>> int(robot.act(robot.init(None), 2, None))
+      1
+    """
+    return RobotPolicy(init=Partial(_zero), start=Partial(_same), act=Partial(_act_by_state, jnp.asarray(actions, jnp.int32)),
+                       update=Partial(_same))
+
+
 def fixed_robot(task, mode: str = "goal1") -> RobotPolicy:
     """The Fixed robot: always acts by one mode (by default toward Goal 1).
 
@@ -35,8 +50,7 @@ def fixed_robot(task, mode: str = "goal1") -> RobotPolicy:
       >>> int(robot.act(robot.init(None), 4, None))   # cw
       0
     """
-    actions = jnp.asarray(task.robot_mode_action[task.mode_index(mode)])
-    return RobotPolicy(init=Partial(_zero), start=Partial(_same), act=Partial(_act_by_state, actions), update=Partial(_same))
+    return state_table_robot(task.robot_mode_action[task.mode_index(mode)])
 
 
 def _mode(start_mode, *_):
