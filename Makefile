@@ -20,10 +20,12 @@ demo: $(STAMP)
 	$(BIN)/coadapt demo --out coadapt-demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q --nbmake --nbmake-timeout=600 -p no:cacheprovider --doctest-modules tests notebooks src/coadapt
+	$(BIN)/python -m pytest -n 2 -q -p no:cacheprovider --doctest-modules tests src/coadapt
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow tests -p no:cacheprovider
+# the end-to-end checks (SBC, the README's command lines, the CLI's fits) and the notebooks, executed
+	$(BIN)/python -m pytest -n 2 -q -m slow tests -p no:cacheprovider
+	$(BIN)/python -m pytest -n 2 -q --nbmake --nbmake-timeout=600 -p no:cacheprovider notebooks
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done

@@ -3,7 +3,7 @@
 Two regimes: the thesis's (18 participants x 3 demonstrations, 5% deviations) and a hard one
 (1 demonstration each, 20% deviations). Prints one JSON object per regime with the accuracy of
 each method, the K each chose per study, and the calibration table of the assigned type's
-probability. Run: ``python benchmarks/types_accuracy.py [--studies 20] [--method nuts|svi]``.
+probability, and the thesis's figure beside them (``paper``). Run: ``python benchmarks/types_accuracy.py [--studies 20] [--method nuts|svi]``.
 """
 
 import argparse
@@ -21,4 +21,7 @@ for name, regime in (("thesis: 3 demonstrations, 5% deviations", dict(num_demons
                      ("hard: 1 demonstration, 20% deviations", dict(num_demonstrations=1, deviation=0.2))):
     t0 = time.perf_counter()
     out = accuracy_study(args.studies, **regime, **fit_kwargs)
-    print(json.dumps({"regime": name, "bayes_method": args.method, "seconds": round(time.perf_counter() - t0, 1), **out}))
+    # the thesis (Sec. 5.7): hard EM, leave-one-out, 18 real participants x 3 demonstrations
+    paper = {"hard-em": {"accuracy": 0.965, "chosen_k": 2}} if regime["num_demonstrations"] == 3 else {}
+    print(json.dumps({"regime": name, "bayes_method": args.method, "seconds": round(time.perf_counter() - t0, 1), **out,
+                      "paper": paper}))

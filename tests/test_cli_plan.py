@@ -65,6 +65,7 @@ def one_line_error(capsys) -> str:
 # --- reports ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_solve_tiger_json(capsys):
     assert main(["solve", str(TIGER), "--json", "--quiet"]) == 0
     report = json.loads(capsys.readouterr().out)

@@ -186,6 +186,7 @@ def test_svi_agrees_with_nuts(hierarchical_study):
     assert "r_hat" not in summary(svi) and svi.posterior.attrs["converged"] == 1
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_collapsed_and_per_step_posteriors_agree_within_mcse(hierarchical_study):
     """The per-step reference model (explicit alpha_i, one Categorical per step) and the collapsed one."""
     logs, _, collapsed = hierarchical_study

@@ -40,6 +40,7 @@ def test_readme_python_blocks_run_and_recover_alpha(tmp_path, monkeypatch, capsy
     assert "elpd_loo" in out or "Computed from" in out
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 @pytest.mark.parametrize("skip", [("demo",)])
 def test_readme_command_lines_run_in_order(tmp_path, monkeypatch, capsys, skip):
     monkeypatch.chdir(tmp_path)

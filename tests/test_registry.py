@@ -114,6 +114,7 @@ def test_bam_log_likelihood_is_the_participant_marginal(sloppy_study):
     np.testing.assert_allclose(post.log_likelihood["human_action"].values[0, 0], exact, atol=0.02)
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_doc_model_log_likelihood_is_the_participant_marginal(plugin, sloppy_study):
     """The contract for the docs' model: (alpha_i, eps_i) integrated over their priors."""
     from scipy import stats

@@ -58,6 +58,7 @@ def test_nuts_fit_assigns_every_participant_and_stores_arviz_groups(study):
     assert np.isfinite(loo["elpd_loo"])
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_type_slots_leave_the_posterior_unchanged(study):
     logs, _ = study
     kw = dict(method="svi", svi_steps=1500, draws=1000, seed=2, progress=False)
@@ -70,6 +71,7 @@ def test_type_slots_leave_the_posterior_unchanged(study):
         assert np.abs(a - b).max() < 0.06, name
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_selection_over_k_compiles_one_sampler_and_picks_two(study):
     logs, _ = study
     before = num_programs()
@@ -108,6 +110,7 @@ def test_new_user_types_integrate_over_the_draws(study):
         assert np.isclose(ess[i], 1 / (iw**2).sum(), rtol=1e-3)
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_cli_fit_types_writes_spec_summary(tmp_path):
     env = {"COADAPT_CACHE_DIR": "off", "PATH": "/usr/bin:/bin"}
     run = lambda *a: subprocess.run([sys.executable, "-m", "coadapt.cli", *a], capture_output=True, text=True,  # noqa: E731
@@ -162,6 +165,7 @@ def test_type_momdp_belief_is_bayes_on_the_chains(momdp_parts, study):
         assert np.allclose(np.exp(log_b), np.exp(brute), atol=1e-4)
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_belief_planning_beats_qmdp_when_the_type_is_uncertain(momdp_parts):
     start, transition = momdp_parts
     m = type_momdp(TASK, start, transition, expert_rewards(decisions(TASK)), [0.5, 0.5])

@@ -12,6 +12,7 @@ import numpy as np
 import numpyro.distributions as dist
 from numpyro.diagnostics import split_gelman_rubin
 from numpyro.infer import MCMC, NUTS
+import pytest
 
 from coadapt.models.types_data import count_tokens
 from coadapt.models.types_em import hard_em
@@ -84,6 +85,7 @@ def _swap_chain_types(init, chain):
     return out
 
 
+@pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_nuts_recovers_partition_and_relabelled_weights_mix(rng, key):
     # unequal groups, so that switched labels show in the weights (9 + 9 would not)
     types = np.array([0] * 12 + [1] * 6)

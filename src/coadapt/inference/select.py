@@ -135,9 +135,12 @@ def fit_selected(sessions, task, model: str, *, over: str | None = None, values=
       >>> from coadapt.tasks import get_task, simulate_demonstrations
       >>> task = get_task("place-and-drill")
       >>> logs, _ = simulate_demonstrations(task, ["efficient", "safe"] * 4, jax.random.PRNGKey(0), 3)
-      >>> sel = fit_selected(logs, task, "types", k_max=2, method="svi", svi_steps=500, draws=200, progress=False)
-      >>> sel.chosen, sorted(sel.criterion())
-      (2, ['1', '2'])
+      >>> import warnings
+      >>> with warnings.catch_warnings():
+      ...     warnings.simplefilter("ignore")  # 8 people are too few for PSIS-LOO: it warns of its Pareto k
+      ...     sel = fit_selected(logs, task, "types", k_max=2, method="svi", svi_steps=500, draws=200, progress=False)
+      >>> sel.chosen, sorted(sel.criterion()), list(sel.table.columns[:2])
+      (2, ['1', '2'], ['elpd_loo', 'se'])
     """
     spec = get_model(model)
     if over is None:
