@@ -190,24 +190,31 @@ class Demonstrations(NamedTuple):
     final_state: np.ndarray
 
 
-def demonstrated_action(status, kind, order):
+def demonstrated_action(status, kind, order, human=None):
     """The joint action ``(human, robot)`` that type ``kind`` takes on hole statuses ``status``.
 
     Args:
       status: int ``[3]`` the holes' statuses.
       kind: ``EFFICIENT`` or ``SAFE``.
       order: int ``[3]`` the holes in the demonstration's order.
+      human: optional: the human's action already taken (any, valid or not); the robot's
+        action is then the type's reply to it (the cross-training trainers ask this at
+        every decision state). Default: the type's own placing.
 
     Example:
       >>> [int(a) for a in demonstrated_action(jnp.array([0, 0, 0]), EFFICIENT, jnp.array([2, 0, 1]))]
       [2, 2]
       >>> [int(a) for a in demonstrated_action(jnp.array([1, 1, 0]), SAFE, jnp.array([0, 1, 2]))]
       [2, 3]
+      >>> [int(a) for a in demonstrated_action(jnp.array([2, 0, 0]), EFFICIENT, jnp.array([0, 1, 2]), human=2)]
+      [2, 2]
     """
     status, order = jnp.asarray(status), jnp.asarray(order)
     empty = status[order] == EMPTY
-    human = jnp.where(empty.any(), order[jnp.argmax(empty)], WAIT)
-    after = jnp.where(jnp.arange(3) == human, PLACED, status)
+    own = jnp.where(empty.any(), order[jnp.argmax(empty)], WAIT)
+    human = own if human is None else jnp.asarray(human)
+    placing = (jnp.arange(3) == human) & (status == EMPTY)  # an invalid placing changes nothing
+    after = jnp.where(placing, PLACED, status)
     placed = after[order] == PLACED
     may_drill = (kind == EFFICIENT) | ~(status == EMPTY).any()
     robot = jnp.where(placed.any() & may_drill, order[jnp.argmax(placed)], WAIT)
