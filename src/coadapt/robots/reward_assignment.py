@@ -190,16 +190,16 @@ def play_episodes(decisions: Decisions, state: SarsaState, teacher: Teacher, key
     opening = np.asarray(decisions.state) < 0
     tables = (jnp.asarray(decisions.successor, jnp.int32), jnp.asarray(decisions.robot_valid),
               jnp.asarray(decisions.terminal), jnp.asarray(opening), jnp.int32(decisions.start))
-    scalars = jnp.asarray([r, params.alpha, params.discount, params.lam], jnp.float32)
-    keys = jax.random.split(key, num_p)
-    return _play(tables, q, human_probs, feedback, keys, scalars, learn=bool(learn),
-                 num_scan=int(max_steps) + int(opening.any()))
+    scalars = jnp.asarray([r, params.alpha, params.discount, params.lam, float(bool(learn))], jnp.float32)
+    return _play(tables, q, human_probs, feedback, key, scalars, num_scan=int(max_steps) + int(opening.any()))
 
 
-@partial(jax.jit, static_argnames=("learn", "num_scan"))
-def _play(tables, q, human_probs, feedback, keys, scalars, learn: bool, num_scan: int):
+@partial(jax.jit, static_argnames=("num_scan",))
+def _play(tables, q, human_probs, feedback, key, scalars, num_scan: int):
+    # learning is a traced flag, not a static one: one program plays and learns
     successor, robot_valid, terminal, opening, start = tables
-    r, alpha, gamma, lam = scalars[0], scalars[1], scalars[2], scalars[3]
+    r, alpha, gamma, lam, learn = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4] > 0
+    keys = jax.random.split(key, q.shape[0])
     signs = jnp.asarray([-1.0, 0.0, 1.0], jnp.float32)
 
     def episode(q, human_probs, feedback, key):
@@ -217,10 +217,9 @@ def _play(tables, q, human_probs, feedback, keys, scalars, learn: bool, num_scan
             z_next = successor[z, a, h]
             a_next = act(state.q, z_next)
             discount = jnp.where(terminal[z_next], 0.0, gamma)
-            if learn:
-                new = sarsa_lambda(state, z, a, reward, discount, z_next, a_next, alpha, lam)
-                update = live & ~opening[z]
-                state = jax.tree_util.tree_map(lambda n, o: jnp.where(update, n, o), new, state)
+            new = sarsa_lambda(state, z, a, reward, discount, z_next, a_next, alpha, lam)
+            update = learn & live & ~opening[z]
+            state = jax.tree_util.tree_map(lambda n, o: jnp.where(update, n, o), new, state)
             out = (z, a, h, jnp.where(live, reward, 0.0), live)
             live_next = live & ~terminal[z_next]
             return (state, jnp.where(live, z_next, z), jnp.where(live, a_next, a), live_next), out

@@ -42,7 +42,8 @@ import numpy as np
 
 from coadapt.errors import InputError
 from coadapt.robots.reward_assignment import NEGATIVE, NEUTRAL, POSITIVE
-from coadapt.tasks import decision_steps, simulate_demonstrations
+from coadapt.logs import sessions_from_arrays
+from coadapt.tasks import decision_steps
 from coadapt.tasks.drill import STATUS, WAIT, demonstrated_action
 
 PERMUTATIONS = np.asarray(list(itertools.permutations(range(3))), np.int32)  # [6, 3]
@@ -105,20 +106,31 @@ def make_trainers(kind, order, *, neutral=0.0, future=0.0, slip=0.0, new_kind=No
     return Trainer(kind, order, new_kind, new_order, change, probs["neutral"], probs["future"], probs["slip"])
 
 
-def draw_trainers(key, num: int, *, neutral=0.0, future=0.0, slip=0.0, change_round=-1) -> Trainer:
-    """``num`` trainers of random type and order; with ``change_round >= 0`` each changes to another order then.
+def draw_trainers(rng: np.random.Generator, num: int, *, neutral=0.0, future=0.0, slip=0.0, change_round=-1,
+                  balanced: bool = True) -> Trainer:
+    """``num`` trainers of random order; with ``change_round >= 0`` each changes to another order then.
+
+    Args:
+      rng: a NumPy generator.
+      num: ``P``.
+      neutral, future, slip, change_round: as in `make_trainers`.
+      balanced: half of each type (in random positions; the odd one out drawn), so that
+        groups compared between subjects differ by their training, not by their mix of
+        types; else each type with probability 1/2.
 
     Example:
-      >>> t = draw_trainers(jax.random.PRNGKey(0), 4, change_round=2)
-      >>> t.order.shape, bool((t.order != t.new_order).any(axis=1).all())
-      ((4, 3), True)
+      >>> t = draw_trainers(np.random.default_rng(0), 4, change_round=2)
+      >>> t.order.shape, int(t.kind.sum()), bool((t.order != t.new_order).any(axis=1).all())
+      ((4, 3), 2, True)
     """
     if int(num) < 1:
         raise InputError(f"draw_trainers: num must be at least 1, got {num}")
-    k_kind, k_order, k_new = jax.random.split(key, 3)
-    kind = np.asarray(jax.random.bernoulli(k_kind, 0.5, (num,)), np.int32)
-    first = np.asarray(jax.random.randint(k_order, (num,), 0, 6))
-    other = (first + np.asarray(jax.random.randint(k_new, (num,), 1, 6))) % 6  # any order but the first
+    if balanced:
+        kind = rng.permutation(np.concatenate([np.arange(num - num % 2) % 2, rng.integers(0, 2, num % 2)]))
+    else:
+        kind = rng.integers(0, 2, num)
+    first = rng.integers(0, 6, num)
+    other = (first + rng.integers(1, 6, num)) % 6  # any order but the first
     return make_trainers(kind, PERMUTATIONS[first], neutral=neutral, future=future, slip=slip,
                          new_order=PERMUTATIONS[other], change_round=change_round)
 
@@ -148,20 +160,22 @@ def preferences(decisions, kind, order) -> tuple[np.ndarray, np.ndarray]:
       >>> placing[:, 0].tolist(), robot[:, z].tolist()   # both place A first; efficient drills it, safe waits
       ([0, 0], [0, 3])
     """
-    kind = jnp.asarray(kind, jnp.int32)
-    order = jnp.asarray(order, jnp.int32)
-    status = jnp.asarray(STATUS)
     x = np.clip(np.asarray(decisions.state), 0, None)
     h = np.where(np.asarray(decisions.human) < 0, WAIT, np.asarray(decisions.human))
-
-    def one(k, o):
-        placing = jax.vmap(lambda s: demonstrated_action(s, k, o)[0])(status)
-        robot = jax.vmap(lambda s, hz: demonstrated_action(s, k, o, human=hz)[1])(status[x], jnp.asarray(h))
-        return placing, robot
-
-    placing, robot = jax.vmap(one)(kind, order)
+    placing, robot = _preferences(jnp.asarray(kind, jnp.int32).reshape(-1), jnp.asarray(order, jnp.int32).reshape(-1, 3),
+                                  jnp.asarray(STATUS), jnp.asarray(STATUS[x]), jnp.asarray(h, jnp.int32))
     robot = np.where(np.asarray(decisions.state) < 0, decisions.opening_action, np.asarray(robot))
     return np.asarray(placing, np.int64), robot.astype(np.int64)
+
+
+@jax.jit
+def _preferences(kind, order, status, status_z, human_z):
+    def one(k, o):
+        placing = jax.vmap(lambda s: demonstrated_action(s, k, o)[0])(status)
+        robot = jax.vmap(lambda s, hz: demonstrated_action(s, k, o, human=hz)[1])(status_z, human_z)
+        return placing, robot
+
+    return jax.vmap(one)(kind, order)
 
 
 def human_probs(decisions, placing, slip) -> np.ndarray:
@@ -218,20 +232,37 @@ def feedback_probs(decisions, robot, neutral, future) -> np.ndarray:
     return out
 
 
-def annotations(task, kind, order):
+def annotations(task, decisions, kind, order):
     """`coadapt.logs.Sessions`: each trainer's annotated preferred sequence to task completion, one session each.
 
+    Their placing and their preferred robot action, step by step from ``EEE`` (what
+    `coadapt.tasks.simulate_demonstrations` draws without deviations).
+
     Example:
-      >>> from coadapt.tasks import get_task
+      >>> from coadapt.tasks import decisions, get_task
       >>> task = get_task("place-and-drill")
-      >>> notes = annotations(task, [1], [[0, 1, 2]])
+      >>> notes = annotations(task, decisions(task), [1], [[0, 1, 2]])
       >>> [task.robot_actions[a] for a in notes.robot_action[0]]
       ['wait', 'wait', 'wait', 'drill_A', 'drill_B', 'drill_C']
     """
-    kind = np.asarray(kind, np.int32)
-    sessions, _ = simulate_demonstrations(task, kind, jax.random.PRNGKey(0), num_demonstrations=1, deviation=0.0,
-                                          order=np.asarray(order, np.int32))
-    return sessions
+    placing, robot = preferences(decisions, kind, order)
+    num_p, num_h = len(placing), np.shape(decisions.successor)[2]
+    steps = 2 * len(STATUS[0])  # the longest plan, safe: place all, then drill all
+    x = np.full((num_p, steps), int(task.start_state))
+    h, a, mask = (np.zeros((num_p, steps), np.int64) for _ in range(3))
+    mask = mask.astype(bool)
+    terminal = np.asarray(task.terminal, bool)
+    for p in range(num_p):
+        state = int(task.start_state)
+        for t in range(steps):
+            if terminal[state]:
+                break
+            x[p, t], h[p, t], mask[p, t] = state, placing[p, state], True
+            a[p, t] = robot[p, state * num_h + h[p, t]]
+            state = int(task.next_state[state, a[p, t], h[p, t]])
+    width = int(mask.sum(axis=1).max())
+    return sessions_from_arrays(x[:, :width] * mask[:, :width], a[:, :width], h[:, :width], mask[:, :width],
+                                np.arange(num_p), task)
 
 
 def sequence_states(decisions, sessions) -> np.ndarray:
@@ -241,7 +272,7 @@ def sequence_states(decisions, sessions) -> np.ndarray:
       >>> from coadapt.tasks import decisions, get_task
       >>> task = get_task("place-and-drill")
       >>> d = decisions(task)
-      >>> keep = sequence_states(d, annotations(task, [0], [[0, 1, 2]]))
+      >>> keep = sequence_states(d, annotations(task, d, [0], [[0, 1, 2]]))
       >>> [d.labels[z] for z in np.flatnonzero(keep[0])]
       ['EEE|place_A', 'DEE|place_B', 'DDE|place_C', 'begin']
     """
