@@ -43,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     _plan.add_parsers(sub, common)
     from coadapt.cli import importer as _importer
     _importer.add_parsers(sub, common)
+    from coadapt.cli import study as _study
+    _study.add_parsers(sub, common)
     return parser
 
 
