@@ -42,7 +42,7 @@ from coadapt.logs import sessions_from_arrays
 from coadapt.models import mental_model
 from coadapt.robots.reward_assignment import SarsaParams, Teacher, greedy, initial_state, play_episodes
 from coadapt.studies import trainers as tr
-from coadapt.studies.robustness import interval
+from coadapt.studies._stats import bootstrap_mean
 from coadapt.tasks import decisions as task_decisions
 from coadapt.tasks import expert_rewards, get_task
 from coadapt.tasks.drill import WAIT
@@ -164,9 +164,10 @@ def _one(sessions, p: int):
                              round=sessions.round[p : p + 1])
 
 
-def _summary(values) -> dict:
-    mean, (lo, hi) = interval(values)
-    return {"mean": mean, "ci95": [lo, hi], "n": int(np.size(values))}
+def _summary(values, seed: int = 0) -> dict:
+    """Mean and its percentile-bootstrap 95% interval over the simulated people (it stays inside [0, 1] for shares)."""
+    v = np.asarray(values, np.float64)
+    return {"mean": float(v.mean()), "ci95": bootstrap_mean(v, seed), "n": int(v.size)}
 
 
 def strategy_change(participants: int = 12, seed: int = 0, rounds: int = 5, change_round: int = 3, **options) -> dict:
@@ -238,7 +239,7 @@ def cross_training_study(participants: int = 18, seed: int = 0, rounds: int = 3,
            "entropy_rate_ci95": {}, "entropy_rate_initial": {}, "entropy_rate_decrease": {}, "task": {}}
     for i, (name, people) in enumerate(groups.items()):
         res = train(people, name, jax.random.fold_in(jax.random.PRNGKey(int(seed)), i), episodes_per_round=int(episodes_per_round), **options)
-        out["similarity"][name] = _summary(res["similarity"][:, -1])
+        out["similarity"][name] = _summary(res["similarity"][:, -1], int(seed))
         out["similarity_per_round"][name] = res["similarity"].mean(axis=0).tolist()
         out["entropy_rate"][name] = res["entropy_rate"].mean(axis=0).tolist()
         out["entropy_rate_ci95"][name] = [_summary(v)["ci95"] for v in res["entropy_rate"].T]
