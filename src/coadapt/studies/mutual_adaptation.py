@@ -13,16 +13,25 @@ random numbers, which only sharpens the comparison):
   from the first round to the second.
 * **Cross-training** (paper Sec. VI-A; Nikolaidis & Shah 2013, Figs. 1-3), the robot's
   mental model `coadapt.models.mental_model` learned per person: round 1 the **forward
-  phase** (the initial policy toward Goal 1, as in the paper; the person's responses counted
-  into ``T`` with a uniform prior of ``pre_observation_count`` pseudo-observations per state
-  and robot action, initial rewards the task's reward expected under that prior); round 2
-  the **rotation phase**: roles switched, the person (same BAM policy, fresh history) acts in
-  the robot's role and the robot, in the person's role, samples its action from ``T`` given
-  the person's action (cross-training paper Fig. 3, line 4); ``R(s, a) += reward_increment``
-  for each state and action the person showed (Eq. 2; 10, twice the largest initial reward,
-  "large enough compared to the initial values of R"); the policy is recomputed by value
-  iteration at discount 0.9; then the **task-execution phase** with it, where adaptation
-  is read (the paper: "in the task-execution phase of the Cross-training session").
+  phase** (the initial policy toward Goal 1, as in the paper), the person's responses
+  counted into ``T`` over a uniform prior of ``pre_observation_count`` pseudo-observations
+  per state and robot action; round 2 the **rotation phase**: roles switched, the person
+  (same BAM policy, fresh history) pushes in the robot's role and the robot, in the person's
+  role, samples its action from ``T`` given the person's action (cross-training paper
+  Fig. 3, line 4); ``R(s, a) += reward_increment`` for each state and action the person
+  showed (Eq. 2); the policy is recomputed by value iteration at discount 0.9; then the
+  **task-execution phase** with it, where adaptation is read (the paper: "in the
+  task-execution phase of the Cross-training session").
+
+  Table carrying has cycles (4 -> 3 -> 4), which Eq. 2 on its own turns into loops: with
+  rewards only for shown actions, going round two shown states forever is worth more than
+  finishing (measured: with ``r = 10`` and the task's rewards as the initial ones, every
+  execution round hit the step limit). Two choices keep the learned robot finishing, as the
+  paper's did: the initial rewards (the task's, expected under the prior ``T``, "from prior
+  knowledge about the task") carry a cost ``step_cost`` per step, which one showing of an
+  action cancels (``reward_increment = step_cost = 1``), and a push the person repeats in
+  the same state while the partner disagrees counts once (`_first_showings`). Then a loop
+  away from the goals is worth at most 0 and reaching a goal more (measured: no execution round cut off).
 
 **Read-out** (paper Sec. VII-B): a person adapted when the final round ended at Goal 1.
 ``goal1_share`` with its Wilson 95% interval over participants; the team's reward (the
@@ -30,15 +39,21 @@ final round's discounted return, task discount 0.95) with a percentile-bootstrap
 ``cut_off``: final-round sessions that hit the step limit before either goal. As a proxy
 for the trust result, ``never_adapting`` runs the same conditions with ``never_adapting``
 people of alpha = 0 (same ``eps``) and reports how often the robot disagreed with them
-(share of steps over all their rounds where the two pushed opposite ways) and how many it let
-finish at their Goal 2.
+(share of steps where the two pushed opposite ways, over all their rounds and over the final
+round alone) and how many it let finish at their Goal 2.
 
 The step limit (``max_steps``, default 1000) is long because the Fixed robot's partner can
 only finish at Goal 1, and a person with alpha near 0 gets there only through noise: with
 alpha = 0.003 and eps = 0.05 that took 287 steps (measured). ``cut_off`` says whether it was
 long enough; the tests check that it is 0 for the Fixed robot.
 
-Measured (seed 0, 200 people, alpha uniform, 50 never adapting; 2 cores):
+Measured (``coadapt study mutual-adaptation``: seed 0, 200 people, alpha uniform, 50 never
+adapting; 38 s of which most is compilation, on 2 shared cores): Goal 1 reached by 1.00
+[0.98, 1.00] with Fixed, 0.78 [0.72, 0.83] with Mutual-adaptation, 0.36 [0.29, 0.42] with
+Cross-training (paper: 1.0, 0.57, 0.26); team reward 5.83, 6.03, 5.06; the never-adapting
+people finish at their Goal 2 with 0 %, 94 %, 100 % of them. The uniform population is our
+choice (the paper gives none; it is the planner's prior): it is more adaptive than the
+paper's people, hence the higher shares. The longest Fixed round took 725 steps.
 
 Letters: P participants, X world states, R robot actions, H human actions, T steps.
 """
@@ -79,9 +94,9 @@ def mutual_adaptation_study(participants: int = 200, seed: int = 0, *, alpha_dis
       pre_observation_count: cross-training's prior weight on uniform transitions.
 
     Returns:
-      ``{"robots": {name: {"goal1_share", "ci95", "n", "reward": {"mean", "ci95"}, "cut_off",
-      "never_adapting": {"n", "goal2_share", "disagree_share": {"mean", "ci95"}}}}, "paper": PAPER,
-      "settings": {...}}`` with the names ``fixed``, ``mutual-adaptation``, ``cross-training``.
+      ``{"robots": {name: {"goal1_share", "ci95", "n", "reward": {"mean", "ci95"}, "cut_off", "longest_round",
+      "never_adapting": {"n", "goal2_share", "disagree_share": {"mean", "ci95"},
+      "final_round_disagree_share": {"mean", "ci95"}}}}, "paper": PAPER, "settings": {...}}`` with the names ``fixed``, ``mutual-adaptation``, ``cross-training``.
 
     Raises:
       InputError: a count below 1 (``never_adapting`` below 0), ``eps`` outside [0, 1], an
@@ -277,6 +292,7 @@ def _summary(task, rounds: list, n: int, seed: int) -> dict:
     steps = sum(r["mask"].sum(axis=1) for r in rounds)
     disagree = sum(((r["robot"] != r["human"]) & r["mask"]).sum(axis=1) for r in rounds)
     share = disagree[n:] / np.maximum(steps[n:], 1)
+    final = (((last["robot"] != last["human"]) & last["mask"]).sum(axis=1) / np.maximum(last["mask"].sum(axis=1), 1))[n:]
     z = len(share)
     return {
         "goal1_share": float(reached.mean()), "ci95": wilson(int(reached.sum()), n), "n": n,
@@ -286,6 +302,8 @@ def _summary(task, rounds: list, n: int, seed: int) -> dict:
         "never_adapting": {
             "n": z, "goal2_share": float(np.mean(last["final"][n:] == goal2)) if z else float("nan"),
             "disagree_share": {"mean": float(share.mean()) if z else float("nan"), "ci95": bootstrap_mean(share, seed)},
+            "final_round_disagree_share": {"mean": float(final.mean()) if z else float("nan"),
+                                           "ci95": bootstrap_mean(final, seed)},
         },
     }
 

@@ -23,6 +23,10 @@ it is.
 the share of its 30 pilot samples in which the oscillation happened (with a k = 1 robot);
 our runs are made to oscillate, so the figures are not the same quantity.
 
+Measured (``coadapt study oscillation``: seed 0, 300 runs, ``switch = 0.5``; 13 s on 2 shared
+cores): misread as adaptive in 0.44 [0.38, 0.49] of the runs with k = 1, 0.06 [0.04, 0.09]
+with k = 3. With ``switch = 0`` (no stepping aside) nobody is misread by either.
+
 Letters: P runs (simulated people), T steps, Y alpha grid values, C step classes.
 """
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 
 STUDIES = {
+    "cross-training": "coadapt.studies.cross_training:cross_training_study",
     "mutual-adaptation": "coadapt.studies.mutual_adaptation:mutual_adaptation_study",
     "oscillation": "coadapt.studies.oscillation:oscillation_study",
 }
@@ -23,7 +24,7 @@ def run_study(name: str, participants: int | None = None, seed: int = 0) -> dict
       >>> run_study("no-such-study")
       Traceback (most recent call last):
       ...
-      coadapt.errors.InputError: unknown study 'no-such-study' (expected one of: mutual-adaptation, oscillation)
+      coadapt.errors.InputError: unknown study 'no-such-study' (expected one of: cross-training, mutual-adaptation, oscillation)
     """
     from coadapt.errors import InputError
 
