@@ -183,3 +183,23 @@ def test_a_consistent_person_is_learned_in_three_rounds_and_the_failure_modes_sl
     noisy = train(people._replace(neutral=np.full(P, 0.4), future=np.full(P, 0.4)), "reward-assignment",
                   jax.random.PRNGKey(7), rounds=3)
     assert noisy["similarity"][:, -1].mean() < clean["similarity"][:, -1].mean()
+
+
+# ------------------------------------------------------------------ the command line
+
+
+def test_coadapt_study_cross_training_json_and_table(capsys):
+    from coadapt.cli import main
+
+    assert main(["study", "cross-training", "--participants", "2", "--seed", "1", "--json", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"similarity", "entropy_rate", "paper", "task", "strategy_change"} <= set(out)
+    assert set(out["similarity"]) == set(out["entropy_rate"]) == {"cross-training", "reward-assignment"}
+    assert out["paper"] == {"cross-training": 0.96, "reward-assignment": 0.75}
+    assert out["settings"]["participants"] == 2 and out["settings"]["seed"] == 1
+    assert main(["study", "cross-training", "--participants", "2", "--quiet"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].split()[0] == "cross-training" and lines[1].endswith("0.960")
+    assert lines[2].split()[0] == "reward-assignment" and lines[2].endswith("0.750")
+    assert main(["study", "cross-training", "--participants", "1", "--quiet"]) == 2
+    assert "participants must be at least 2" in capsys.readouterr().err

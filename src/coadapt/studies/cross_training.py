@@ -100,10 +100,10 @@ def train(trainers: tr.Trainer, condition: str, key, *, rounds: int = 3, r: floa
       ``[P]``, ``policy`` int ``[P, Z]`` (the final one), and the task metrics int ``[P]``.
 
     Example:
-      >>> t = tr.make_trainers([0], [[0, 1, 2]])
+      >>> t = tr.make_trainers([0, 1], [[0, 1, 2], [2, 1, 0]])
       >>> out = train(t, "cross-training", jax.random.PRNGKey(0), rounds=2)
-      >>> out["similarity"].shape, bool(out["entropy_rate"][0, -1] < out["entropy_rate_initial"][0])
-      ((1, 2), True)
+      >>> out["similarity"].shape, bool((out["entropy_rate"][:, -1] < out["entropy_rate_initial"]).all())
+      ((2, 2), True)
     """
     if condition not in CONDITIONS:
         raise InputError(f"train: condition {condition!r}: expected one of {', '.join(CONDITIONS)}")
@@ -225,7 +225,7 @@ def cross_training_study(participants: int = 18, seed: int = 0, rounds: int = 3,
       ``strategy_change`` and ``settings``.
 
     Example:
-      >>> out = cross_training_study(participants=3, rounds=2, change=False)
+      >>> out = cross_training_study(participants=2, rounds=2, change=False)
       >>> sorted(out)[:4], len(out["entropy_rate"]["cross-training"])
       (['entropy_rate', 'entropy_rate_ci95', 'entropy_rate_decrease', 'entropy_rate_initial'], 2)
     """
