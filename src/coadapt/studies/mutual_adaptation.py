@@ -102,10 +102,14 @@ def mutual_adaptation_study(participants: int = 200, seed: int = 0, *, alpha_dis
       InputError: a count below 1 (``never_adapting`` below 0), ``eps`` outside [0, 1], an
         unknown ``alpha_dist``.
 
-    Example:
-      >>> out = mutual_adaptation_study(participants=8, never_adapting=2, max_steps=400)
-      >>> sorted(out["robots"]), out["robots"]["fixed"]["n"], out["paper"]["cross-training"]
+    Example (the run compiles for ~30 s, so tests/test_study_mutual.py runs it, not the doctest):
+      >>> out = mutual_adaptation_study(participants=8, never_adapting=2)  # doctest: +SKIP
+      >>> sorted(out["robots"]), out["robots"]["fixed"]["n"], out["paper"]["cross-training"]  # doctest: +SKIP
       (['cross-training', 'fixed', 'mutual-adaptation'], 8, 0.26)
+      >>> mutual_adaptation_study(participants=0)
+      Traceback (most recent call last):
+      ...
+      coadapt.errors.InputError: mutual_adaptation_study: participants must be an integer >= 1, got 0
     """
     from coadapt.models import bam
     from coadapt.models.population import sample_alpha
