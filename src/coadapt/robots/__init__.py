@@ -1,4 +1,4 @@
-"""Robots the studies compare: Fixed, Follow, the Mutual-adaptation (MOMDP) robot and the Cross-training robot.
+"""Robots the studies compare: Fixed, Follow, the Mutual-adaptation (MOMDP) robot, the Cross-training robot, Sarsa(lambda).
 
 Fixed and Follow need no model of the person and live in `coadapt.tasks.robots`
 (so that lower levels can simulate with them); they are re-exported here. The
@@ -9,7 +9,8 @@ tasks it plays over decision states with `rollout_decisions`.
 from coadapt.robots.cross_training import cross_training_robot
 from coadapt.robots.decision_rollout import decision_robot, decision_values, replaying_user, rollout_decisions
 from coadapt.robots.mutual import mutual_robot
+from coadapt.robots.reward_assignment import SarsaParams, SarsaState, Teacher, play_episodes, sarsa_lambda
 from coadapt.tasks.robots import fixed_robot, follow_robot
 
 __all__ = ["cross_training_robot", "decision_robot", "decision_values", "fixed_robot", "follow_robot", "mutual_robot",
-           "replaying_user", "rollout_decisions"]
+           "replaying_user", "rollout_decisions", "SarsaParams", "SarsaState", "Teacher", "play_episodes", "sarsa_lambda"]

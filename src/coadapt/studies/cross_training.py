@@ -15,7 +15,8 @@ uniform prior"), weighted by a pre-observation count (docs/cross_training.md).
   `mental_model.rotation_update` adds ``r`` to ``R(z, a)`` for each action shown), then the
   policy is recomputed by the jitted value iteration (`mental_model.solve`, discount 0.9).
 * **Reward assignment**, per round: ``episodes_per_round`` episodes in which the robot acts
-  greedily on ``Q`` (initially the value iteration's ``Q`` of the prior model), the person
+  greedily on ``Q`` (initially ``initial_value`` on the prior model's policy, 0 elsewhere: the
+  same initial policy, which one ``-r`` can overturn), the person
   places and assigns ``{-r, 0, +r}`` after each robot action, and Sarsa(lambda) learns
   (lambda = gamma = 0.9, alpha = 0.3). ``T`` is counted from the same episodes, as the paper
   does to compute its entropy rate.
@@ -51,7 +52,7 @@ PAPER = {"cross-training": 0.96, "reward-assignment": 0.75}
 CONDITIONS = ("cross-training", "reward-assignment")
 
 
-def _sessions(task, decisions, episodes, p: int, column: str = "robot"):
+def _sessions(task, decisions, episodes, p: int):
     """One trainer's played episode as `Sessions` (the opening dropped: it is the log's first decision step)."""
     z = np.asarray(episodes.z[p : p + 1, 1:])
     mask = np.asarray(episodes.mask[p : p + 1, 1:])
