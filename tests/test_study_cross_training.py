@@ -17,7 +17,7 @@ from coadapt.errors import InputError
 from coadapt.robots.reward_assignment import (SarsaParams, SarsaState, Teacher, greedy, initial_state, play_episodes,
                                               sarsa_lambda)
 from coadapt.studies import trainers as tr
-from coadapt.studies.cross_training import cross_training_study, train
+from coadapt.studies.cross_training import cross_training_study, strategy_change, train
 from coadapt.tasks import decisions, get_task
 
 P = 18  # the study's default: one compiled episode program for the file
@@ -98,8 +98,10 @@ def test_the_episode_kernel_learns_as_its_own_episode_replayed(drill):
             assert t + 1 >= len(z) or not mask[t + 1] or (z[t + 1], a[t + 1]) == (z2, a2)
             s = sarsa_lambda(s, int(z[t]), int(a[t]), float(rew[t]), 0.0 if d.terminal[z2] else 0.9, z2, a2, 0.3, 0.9)
         np.testing.assert_allclose(after.q[p], s.q, atol=1e-4)
-    fixed, _ = play_episodes(d, initial_state(q0), teacher, jax.random.PRNGKey(1), learn=False)
-    np.testing.assert_array_equal(fixed.q, q0)
+    compiled = play_episodes.jitted._cache_size()
+    fixed, _ = play_episodes(d, initial_state(q0 + 1.0), teacher, jax.random.PRNGKey(1), learn=False)
+    np.testing.assert_array_equal(fixed.q, q0 + 1.0)
+    assert play_episodes.jitted._cache_size() == compiled  # learning is traced: one program plays and learns
 
 
 def test_bad_input_is_an_input_error(drill):
@@ -118,6 +120,10 @@ def test_bad_input_is_an_input_error(drill):
         tr.make_trainers([0], [[0, 1, 2]], neutral=1.5)
     with pytest.raises(InputError, match="participants"):
         cross_training_study(participants=1)
+    with pytest.raises(InputError, match="rounds"):
+        train(tr.make_trainers([0], [[0, 1, 2]]), "cross-training", jax.random.PRNGKey(0), rounds=0)
+    with pytest.raises(InputError, match="change_round"):
+        strategy_change(participants=2, rounds=3, change_round=0)
 
 
 # ------------------------------------------------------------------ the trainers
