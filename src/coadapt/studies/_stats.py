@@ -23,7 +23,7 @@ def wilson(successes: int, n: int) -> list:
     z2 = Z95**2
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
     half = Z95 * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    return [float(max(0.0, centre - half)), float(min(1.0, centre + half))]
+    return [float(max(0.0, min(p, centre - half))), float(min(1.0, max(p, centre + half)))]  # p inside despite rounding
 
 
 def bootstrap_mean(values, seed: int, draws: int = 2000) -> list:

@@ -1,5 +1,9 @@
 """The main job (SPEC section 7): simulate a study, fit BAM, plan, compare robots.
 
+The robots are compared by Study 2 of the BAM paper (`coadapt.studies.mutual_adaptation`),
+with the Mutual-adaptation robot planned on the fitted population and the real
+Cross-training robot (forward and rotation phases per person, then its learned policy).
+
 `run_demo` is what ``coadapt demo`` and ``make demo`` run: under two minutes on 2 CPU
 cores, figures as PNG in ``out_dir``.
 """
@@ -17,7 +21,8 @@ import numpy as np
 from coadapt._atomic import atomic_path
 
 STUDY = dict(participants=24, sessions=3, alpha_dist="beta:1.2,1.2", eps=0.05, k=3)
-EVAL_HUMANS = 1000
+EVAL_HUMANS = 300
+NEVER_ADAPTING = 50
 
 
 def _say(quiet: bool, text: str) -> None:
@@ -37,14 +42,16 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     from coadapt.models import bam
     from coadapt.models.population import sample_alpha
     from coadapt.planning import bam_momdp, prior_from_posterior, solve
-    from coadapt.robots import fixed_robot, follow_robot, mutual_robot
+    from coadapt.robots import fixed_robot
+    from coadapt.studies.mutual_adaptation import mutual_adaptation_study
+    from coadapt.studies.registry import table
     from coadapt.tasks import simulate, table_carrying
 
     start = time.time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     task = table_carrying()
-    keys = jax.random.split(jax.random.PRNGKey(seed), 6)
+    keys = jax.random.split(jax.random.PRNGKey(seed), 6)  # 6: the same training study as before Study 2 came in
 
     # 1. a study: people with unknown adaptability work with the Fixed robot
     n = STUDY["participants"]
@@ -74,23 +81,14 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     momdp = bam_momdp(task, k=STUDY["k"], alpha_grid=grid, eps=eps_hat, prior=prior)
     solution = solve(momdp, progress=not quiet)
 
-    # 4. the robots against fresh people from the same population
-    _say(quiet, f"[4/4] running the robots against {EVAL_HUMANS} fresh simulated people")
-    fresh = bam.Params.create(np.asarray(sample_alpha(STUDY["alpha_dist"], EVAL_HUMANS, keys[2])), eps=STUDY["eps"],
-                              preferred_mode=task.preferred_mode)
-    robots = {
-        "Fixed": fixed_robot(task),
-        "Mutual-adaptation": mutual_robot(task, solution=solution, momdp=momdp),
-        "Follow (stand-in for Cross-training)": follow_robot(task),
-    }
-    results = {}
-    for i, (name, robot) in enumerate(robots.items()):
-        _, roll = simulate(task, robot, human, fresh, keys[3 + i], num_sessions=1)
-        final = np.asarray(roll.final_state[:, 0])
-        ret = np.asarray(roll.discounted_return[:, 0])
-        results[name] = dict(goal1=float(np.mean(final == task.goal_state("goal1"))),
-                             goal2=float(np.mean(final == task.goal_state("goal2"))),
-                             value=float(ret.mean()), sem=float(ret.std(ddof=1) / np.sqrt(len(ret))))
+    # 4. Study 2 (BAM paper Sec. VI-VII) with this robot: fresh people from the same population,
+    # two rounds with each of the Fixed, this Mutual-adaptation and the Cross-training robot
+    _say(quiet, f"[4/4] Study 2: the Fixed, Mutual-adaptation and Cross-training robots against {EVAL_HUMANS} fresh "
+                f"simulated people (two rounds each; cross-training learns each person's model)")
+    study2 = mutual_adaptation_study(participants=EVAL_HUMANS, seed=seed + 1, alpha_dist=STUDY["alpha_dist"],
+                                     eps=STUDY["eps"], k=STUDY["k"], never_adapting=NEVER_ADAPTING, momdp=momdp,
+                                     solution=solution)
+    results = study2["robots"]
 
     # report
     lines = ["", "coadapt demo: BAM fitted to a simulated table-carrying study", ""]
@@ -101,9 +99,15 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     lines.append("")
     lines.append(f"MOMDP policy: value at the prior {float(solution.value):.3f}, certified upper bound {float(solution.upper_bound):.3f}")
     lines.append("")
-    lines.append(f"{'robot':>38} {'Goal 1':>7} {'Goal 2':>7} {'value (95% CI)':>20}")
+    lines.append(f"Study 2 (final round; {EVAL_HUMANS} people, alpha ~ {STUDY['alpha_dist']}):")
+    lines.append(table("share at Goal 1", study2))
+    lines.append("")
+    lines.append(f"{'robot':>18} {'team reward (95% CI)':>22} {'never-adapting people: at their Goal 2, disagreed':>52}")
     for name, r in results.items():
-        lines.append(f"{name:>38} {r['goal1']:7.1%} {r['goal2']:7.1%}   {r['value']:6.2f} ± {1.96 * r['sem']:.2f}")
+        r_lo, r_hi = r["reward"]["ci95"]
+        na = r["never_adapting"]
+        lines.append(f"{name:>18} {r['reward']['mean']:8.2f} [{r_lo:5.2f}, {r_hi:5.2f}] {na['goal2_share']:>27.0%} "
+                     f"{na['disagree_share']['mean']:>11.0%} of steps")
     print("\n".join(lines))
 
     # figures
@@ -114,16 +118,15 @@ def run_demo(out_dir: str = "coadapt-demo", seed: int = 0, quiet: bool = False) 
     _save(fig, out / "alpha_recovery.png")
     fig, ax = plt.subplots(figsize=(7, 4))
     names = list(results)
-    g1 = np.array([results[k]["goal1"] for k in names])
-    g2 = np.array([results[k]["goal2"] for k in names])
-    ax.bar(range(len(names)), g1, label="Goal 1 (better)")
-    ax.bar(range(len(names)), g2, bottom=g1, label="Goal 2")
-    ax.bar(range(len(names)), 1 - g1 - g2, bottom=g1 + g2, color="lightgrey", label="no goal in 30 steps")
-    for i, k in enumerate(names):
-        ax.text(i, 1.02, f"value {results[k]['value']:.2f}", ha="center")
-    ax.set_xticks(range(len(names)), [k.split(" (")[0] for k in names])
-    ax.set(ylabel="share of sessions", ylim=(0, 1.12), title=f"Robots against {EVAL_HUMANS} fresh simulated people")
-    ax.legend(loc="center right", fontsize=8)
+    share = np.array([results[k]["goal1_share"] for k in names])
+    ci = np.array([results[k]["ci95"] for k in names])
+    ax.bar(range(len(names)), share, yerr=np.clip([share - ci[:, 0], ci[:, 1] - share], 0, None), capsize=4,
+           label="simulated (95% CI)")
+    ax.scatter(range(len(names)), [study2["paper"][k] for k in names], color="k", marker="_", s=600, zorder=3,
+               label="BAM paper")
+    ax.set_xticks(range(len(names)), names)
+    ax.set(ylabel="share who ended at Goal 1", ylim=(0, 1.05), title=f"Study 2: {EVAL_HUMANS} fresh simulated people")
+    ax.legend(loc="upper right", fontsize=8)
     _save(fig, out / "goal1_share.png")
     plt.close("all")
     _say(quiet, f"figures in {out}/ ; {time.time() - start:.0f} s in all")

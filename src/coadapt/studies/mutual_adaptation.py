@@ -78,7 +78,7 @@ CROSS_TRAINING_DISCOUNT = 0.9  # the cross-training paper's value iteration
 def mutual_adaptation_study(participants: int = 200, seed: int = 0, *, alpha_dist: str = "uniform",
                             never_adapting: int = 50, eps: float = 0.05, k: int = 3, max_steps: int = 1000,
                             reward_increment: float = 1.0, step_cost: float = 1.0,
-                            pre_observation_count: float = 1.0) -> dict:
+                            pre_observation_count: float = 1.0, momdp=None, solution=None) -> dict:
     """Run Study 2 in simulation and return SPEC 9's ``mutual-adaptation`` object (module docstring).
 
     Args:
@@ -92,6 +92,8 @@ def mutual_adaptation_study(participants: int = 200, seed: int = 0, *, alpha_dis
       reward_increment: cross-training's ``r`` (Eq. 2).
       step_cost: cross-training's prior cost of a step, subtracted from its initial rewards.
       pre_observation_count: cross-training's prior weight on uniform transitions.
+      momdp, solution: the Mutual-adaptation robot's plan (a `bam_momdp` of memory ``k`` and
+        its `solve`; the demo passes one with its fitted prior); default the paper's MOMDP.
 
     Returns:
       ``{"robots": {name: {"goal1_share", "ci95", "n", "reward": {"mean", "ci95"}, "cut_off", "longest_round",
@@ -127,7 +129,8 @@ def mutual_adaptation_study(participants: int = 200, seed: int = 0, *, alpha_dis
     human = bam.human_policy(task, k=int(k))
     runs = {
         "fixed": _fixed(task, human, people, keys[1:3]),
-        "mutual-adaptation": _mutual(task, human, people, keys[3], k=int(k), eps=float(eps)),
+        "mutual-adaptation": _mutual(task, human, people, keys[3], k=int(k), eps=float(eps), momdp=momdp,
+                                     solution=solution),
         "cross-training": _cross_training(task, human, people, keys[4:7], reward_increment=float(reward_increment),
                                           pre_observation_count=float(pre_observation_count), step_cost=float(step_cost)),
     }
@@ -161,14 +164,17 @@ def _fixed(task, human, people, keys) -> list:
     return [_round(simulate(task, fixed_robot(task), human, people, key, 1, task.max_steps)[1]) for key in keys]
 
 
-def _mutual(task, human, people, key, *, k: int, eps: float) -> list:
+def _mutual(task, human, people, key, *, k: int, eps: float, momdp=None, solution=None) -> list:
     from coadapt.models.bam import DEFAULT_ALPHA_GRID
     from coadapt.planning import bam_momdp, solve
     from coadapt.robots import mutual_robot
     from coadapt.tasks import simulate
 
-    momdp = bam_momdp(task, k=k, alpha_grid=DEFAULT_ALPHA_GRID, eps=eps)
-    robot = mutual_robot(task, solution=solve(momdp, progress=False), momdp=momdp, carry_belief=True)
+    if momdp is None:
+        momdp = bam_momdp(task, k=k, alpha_grid=DEFAULT_ALPHA_GRID, eps=eps)
+    if solution is None:
+        solution = solve(momdp, progress=False)
+    robot = mutual_robot(task, solution=solution, momdp=momdp, carry_belief=True)
     _, roll = simulate(task, robot, human, people, key, 2, task.max_steps)
     return [_round(roll, 0), _round(roll, 1)]
 

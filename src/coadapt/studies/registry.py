@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import importlib
 
+MEASURES = ("goal1_share", "share", "mean")  # the figure of a cell, by study
+
 STUDIES = {
     "cross-training": "coadapt.studies.cross_training:cross_training_study",
     "mutual-adaptation": "coadapt.studies.mutual_adaptation:mutual_adaptation_study",
@@ -33,3 +35,25 @@ def run_study(name: str, participants: int | None = None, seed: int = 0) -> dict
     module, function = STUDIES[name].split(":")
     study = getattr(importlib.import_module(module), function)
     return study(seed=int(seed)) if participants is None else study(participants=int(participants), seed=int(seed))
+
+
+def table(name: str, result: dict) -> str:
+    """The study's cells beside the paper's figures, one row per cell (what ``coadapt study`` prints).
+
+    The cells are the block whose keys hold the paper's (``robots``, ``misread``, ``similarity``).
+
+    Example:
+      >>> print(table("x", {"misread": {"1": {"share": 0.4, "ci95": [0.3, 0.5]}}, "paper": {"1": 0.23}}))
+      x                   study  95% interval      paper
+      1                   0.400  [0.300, 0.500]    0.230
+    """
+    paper = result.get("paper", {})
+    block = next((v for k, v in result.items() if k != "paper" and isinstance(v, dict) and set(paper) <= set(v)), {})
+    lines = [f"{name:<18} {'study':>6}  {'95% interval':<16} {'paper':>6}"]
+    for cell, values in block.items():
+        figure = next((values[m] for m in MEASURES if m in values), float("nan"))
+        lo, hi = values.get("ci95", (float("nan"), float("nan")))
+        ref = f"{paper[cell]:.3f}" if cell in paper else "-"
+        interval = f"[{lo:.3f}, {hi:.3f}]"
+        lines.append(f"{cell:<18} {figure:6.3f}  {interval:<16} {ref:>6}")
+    return "\n".join(lines)
