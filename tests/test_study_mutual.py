@@ -1,5 +1,7 @@
 """Study 2 of the BAM paper in simulation (SPEC section 9, `mutual-adaptation`): directions with intervals apart."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -21,6 +23,32 @@ def test_json_is_spec_9(study):
         assert {"goal1_share", "ci95", "n"} <= set(cell)
         lo, hi = cell["ci95"]
         assert cell["n"] == 120 and 0.0 <= lo <= cell["goal1_share"] <= hi <= 1.0
+
+
+def test_json_has_no_nan_or_infinity(study):
+    json.dumps(study, allow_nan=False)   # raises ValueError on NaN or inf, which JSON cannot hold
+
+
+def test_without_never_adapting_people_the_trust_proxy_is_null_not_nan(key):
+    from coadapt.models import bam
+    from coadapt.tasks import table_carrying
+
+    task = table_carrying(max_steps=30)
+    people = bam.Params.create(np.ones(4), eps=0.0, preferred_mode=task.preferred_mode)
+    rounds = ma._fixed(task, bam.human_policy(task), people, [key, key])
+    trust = ma._summary(task, rounds, 4, seed=0)["never_adapting"]   # all 4 are counted participants
+    assert trust == {"n": 0, "goal2_share": None, "disagree_share": {"mean": None, "ci95": None},
+                     "final_round_disagree_share": {"mean": None, "ci95": None}}
+    json.dumps(trust, allow_nan=False)
+
+
+def test_the_study_without_never_adapting_people_is_valid_json():
+    # 150 + 0 people: the fixture's 120 + 30, so the compiled programs are reused
+    out = ma.mutual_adaptation_study(participants=150, never_adapting=0, seed=1)
+    json.dumps(out, allow_nan=False)
+    for cell in out["robots"].values():
+        assert cell["never_adapting"]["n"] == 0 and cell["never_adapting"]["goal2_share"] is None
+        assert cell["n"] == 150
 
 
 def test_mutual_adaptation_leads_more_people_to_goal1_than_cross_training(study):

@@ -1,5 +1,7 @@
 """The oscillation pilot (BAM paper Sec. VII-C) in simulation: k = 1 misreads dancing people, k = 3 does not."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,6 +22,10 @@ def test_json_is_spec_9(study):
     for cell in study["misread"].values():
         lo, hi = cell["ci95"]
         assert 0.0 <= lo <= cell["share"] <= hi <= 1.0 and cell["n"] == 300
+
+
+def test_json_has_no_nan_or_infinity(study):
+    json.dumps(study, allow_nan=False)
 
 
 def test_memory_one_misreads_far_more_often(study):

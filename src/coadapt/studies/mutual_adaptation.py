@@ -40,7 +40,8 @@ final round's discounted return, task discount 0.95) with a percentile-bootstrap
 for the trust result, ``never_adapting`` runs the same conditions with ``never_adapting``
 people of alpha = 0 (same ``eps``) and reports how often the robot disagreed with them
 (share of steps where the two pushed opposite ways, over all their rounds and over the final
-round alone) and how many it let finish at their Goal 2.
+round alone) and how many it let finish at their Goal 2 (with ``never_adapting = 0`` these
+figures are ``None``, ``null`` in the JSON).
 
 The step limit (``max_steps``, default 1000) is long because the Fixed robot's partner can
 only finish at Goal 1, and a person with alpha near 0 gets there only through noise: with
@@ -85,7 +86,7 @@ def mutual_adaptation_study(participants: int = 200, seed: int = 0, *, alpha_dis
       participants: simulated people drawn from ``alpha_dist``.
       seed: every random draw follows from it.
       alpha_dist: the population of adaptability (``uniform``, ``beta:A,B``, ...).
-      never_adapting: extra people with alpha = 0 for the trust proxy.
+      never_adapting: extra people with alpha = 0 for the trust proxy (0: no proxy, its figures ``None``).
       eps: the people's noise (and the MOMDP's).
       k: the people's BAM memory (and the MOMDP's).
       max_steps: the step limit of every round.
@@ -99,6 +100,8 @@ def mutual_adaptation_study(participants: int = 200, seed: int = 0, *, alpha_dis
       ``{"robots": {name: {"goal1_share", "ci95", "n", "reward": {"mean", "ci95"}, "cut_off", "longest_round",
       "never_adapting": {"n", "goal2_share", "disagree_share": {"mean", "ci95"},
       "final_round_disagree_share": {"mean", "ci95"}}}}, "paper": PAPER, "settings": {...}}`` with the names ``fixed``, ``mutual-adaptation``, ``cross-training``.
+      With ``never_adapting=0`` there is no trust proxy: ``never_adapting`` is ``{"n": 0}``
+      with every figure ``None`` (``null`` in JSON; the object stays valid JSON, without NaN).
 
     Raises:
       InputError: a count below 1 (``never_adapting`` below 0), ``eps`` outside [0, 1], an
@@ -304,17 +307,19 @@ def _summary(task, rounds: list, n: int, seed: int) -> dict:
     share = disagree[n:] / np.maximum(steps[n:], 1)
     final = (((last["robot"] != last["human"]) & last["mask"]).sum(axis=1) / np.maximum(last["mask"].sum(axis=1), 1))[n:]
     z = len(share)
+    if z:
+        trust = {"n": z, "goal2_share": float(np.mean(last["final"][n:] == goal2)),
+                 "disagree_share": {"mean": float(share.mean()), "ci95": bootstrap_mean(share, seed)},
+                 "final_round_disagree_share": {"mean": float(final.mean()), "ci95": bootstrap_mean(final, seed)}}
+    else:  # no never-adapting people: no trust proxy (null in JSON, not NaN, which JSON has no word for)
+        trust = {"n": 0, "goal2_share": None, "disagree_share": {"mean": None, "ci95": None},
+                 "final_round_disagree_share": {"mean": None, "ci95": None}}
     return {
         "goal1_share": float(reached.mean()), "ci95": wilson(int(reached.sum()), n), "n": n,
         "reward": {"mean": float(last["ret"][:n].mean()), "ci95": bootstrap_mean(last["ret"][:n], seed)},
         "cut_off": int((~ended).sum()),
         "longest_round": int(max(r["mask"].sum(axis=1).max() for r in rounds)),
-        "never_adapting": {
-            "n": z, "goal2_share": float(np.mean(last["final"][n:] == goal2)) if z else float("nan"),
-            "disagree_share": {"mean": float(share.mean()) if z else float("nan"), "ci95": bootstrap_mean(share, seed)},
-            "final_round_disagree_share": {"mean": float(final.mean()) if z else float("nan"),
-                                           "ci95": bootstrap_mean(final, seed)},
-        },
+        "never_adapting": trust,
     }
 
 
