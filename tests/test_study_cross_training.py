@@ -152,10 +152,12 @@ def test_trainers_tables(drill):
 
 
 def test_study_json_is_spec_9(study):
-    out = json.loads(json.dumps(study))
+    out = json.loads(json.dumps(study, allow_nan=False))   # no NaN or inf: valid JSON
     for name in ("cross-training", "reward-assignment"):
         assert set(out["similarity"][name]) >= {"mean", "ci95"} and len(out["similarity"][name]["ci95"]) == 2
         assert len(out["entropy_rate"][name]) == 3
+        for mean, (lo, hi) in zip(out["similarity_per_round"][name], out["similarity_per_round_ci95"][name]):
+            assert lo <= mean <= hi
         assert set(out["task"][name]) == {"robot_idle_steps", "human_idle_steps", "concurrent_steps"}
     assert out["paper"] == {"cross-training": 0.96, "reward-assignment": 0.75}
 

@@ -219,7 +219,7 @@ def cross_training_study(participants: int = 18, seed: int = 0, rounds: int = 3,
 
     Returns:
       ``{"similarity": {condition: {"mean", "ci95", "n"}}, "entropy_rate": {condition: [per round]},
-      "paper": {...}}`` and the extra keys ``similarity_per_round``, ``entropy_rate_ci95``,
+      "paper": {...}}`` and the extra keys ``similarity_per_round`` (with its ``similarity_per_round_ci95``), ``entropy_rate_ci95``,
       ``entropy_rate_initial``, ``entropy_rate_decrease`` (percent of the initial value, the
       paper's Fig. 7), ``task`` (per condition: robot idle, human idle and concurrent steps
       of the task execution, all people and the efficient ones, the paper's subset),
@@ -237,11 +237,12 @@ def cross_training_study(participants: int = 18, seed: int = 0, rounds: int = 3,
     groups = {"cross-training": tr.draw_trainers(rng, int(participants), slip=slip),
               "reward-assignment": tr.draw_trainers(rng, int(participants), neutral=neutral, future=future, slip=slip)}
     out = {"similarity": {}, "entropy_rate": {}, "paper": dict(PAPER), "similarity_per_round": {},
-           "entropy_rate_ci95": {}, "entropy_rate_initial": {}, "entropy_rate_decrease": {}, "task": {}}
+           "similarity_per_round_ci95": {}, "entropy_rate_ci95": {}, "entropy_rate_initial": {}, "entropy_rate_decrease": {}, "task": {}}
     for i, (name, people) in enumerate(groups.items()):
         res = train(people, name, jax.random.fold_in(jax.random.PRNGKey(int(seed)), i), episodes_per_round=int(episodes_per_round), **options)
         out["similarity"][name] = _summary(res["similarity"][:, -1], int(seed))
         out["similarity_per_round"][name] = res["similarity"].mean(axis=0).tolist()
+        out["similarity_per_round_ci95"][name] = [_summary(v, int(seed))["ci95"] for v in res["similarity"].T]
         out["entropy_rate"][name] = res["entropy_rate"].mean(axis=0).tolist()
         out["entropy_rate_ci95"][name] = [_summary(v)["ci95"] for v in res["entropy_rate"].T]
         out["entropy_rate_initial"][name] = float(res["entropy_rate_initial"].mean())
