@@ -15,13 +15,18 @@ from coadapt.studies.types import accuracy_study
 parser = argparse.ArgumentParser()
 parser.add_argument("--studies", type=int, default=20)
 parser.add_argument("--method", choices=["nuts", "svi"], default="nuts")
+parser.add_argument("--regime", choices=["thesis", "hard", "both"], default="both")
+parser.add_argument("--fixed-k", type=int, default=None, help="K for both methods (calibration where BIC/LOO pick 1)")
 args = parser.parse_args()
 fit_kwargs = dict(chains=2, draws=500, warmup=500) if args.method == "nuts" else dict(method="svi", svi_steps=1500, draws=1000)
 for name, regime in (("thesis: 3 demonstrations, 5% deviations", dict(num_demonstrations=3, deviation=0.05)),
                      ("hard: 1 demonstration, 20% deviations", dict(num_demonstrations=1, deviation=0.2))):
+    if args.regime != "both" and not name.startswith(args.regime):
+        continue
     t0 = time.perf_counter()
-    out = accuracy_study(args.studies, **regime, **fit_kwargs)
+    ks = dict(k_min=args.fixed_k, k_max=args.fixed_k) if args.fixed_k else {}
+    out = accuracy_study(args.studies, **regime, **ks, **fit_kwargs)
     # the thesis (Sec. 5.7): hard EM, leave-one-out, 18 real participants x 3 demonstrations
     paper = {"hard-em": {"accuracy": 0.965, "chosen_k": 2}} if regime["num_demonstrations"] == 3 else {}
-    print(json.dumps({"regime": name, "bayes_method": args.method, "seconds": round(time.perf_counter() - t0, 1), **out,
+    print(json.dumps({"regime": name, "bayes_method": args.method, "fixed_k": args.fixed_k, "seconds": round(time.perf_counter() - t0, 1), **out,
                       "paper": paper}))

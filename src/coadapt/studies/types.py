@@ -50,14 +50,15 @@ def _named(probs, truth, me):
     return name == truth[me]
 
 
-def hard_em_loo(counts: JointCounts, truth, *, k_max: int = 3, seed: int = 0) -> tuple[np.ndarray, np.ndarray, list]:
-    """Leave-one-out hard EM: ``(right [P] bool, p_max [P], chosen K per fold)``."""
+def hard_em_loo(counts: JointCounts, truth, *, k_max: int = 3, k_min: int = 1, seed: int = 0
+                ) -> tuple[np.ndarray, np.ndarray, list]:
+    """Leave-one-out hard EM, K by BIC over ``k_min .. k_max``: ``(right [P] bool, p_max [P], chosen K per fold)``."""
     num_p = counts.num_participants
     right, p_max, ks = np.zeros(num_p, bool), np.zeros(num_p), []
     for i in range(num_p):
         rest = np.flatnonzero(np.arange(num_p) != i)
         train = _rows(counts, rest)
-        result, _ = types_em.select_num_types(train, k_max, seed=seed + i)
+        result, _ = types_em.select_num_types(train, k_max, k_min=k_min, seed=seed + i)
         ks.append(int(result.num_nonempty))
         q_train = np.asarray(types_em.type_probabilities(train, result))
         q_me = np.asarray(types_em.type_probabilities(_rows(counts, [i]), result))[0]
@@ -67,11 +68,13 @@ def hard_em_loo(counts: JointCounts, truth, *, k_max: int = 3, seed: int = 0) ->
     return right, p_max, ks
 
 
-def bayes_loo(sessions, task, truth, *, k_max: int = 3, seed: int = 0, **fit_kwargs) -> tuple[np.ndarray, np.ndarray, int]:
-    """PSIS-LOO type assignment by the Bayesian mixture: ``(right [P], p_max [P], chosen K)``."""
+def bayes_loo(sessions, task, truth, *, k_max: int = 3, k_min: int = 1, seed: int = 0,
+              **fit_kwargs) -> tuple[np.ndarray, np.ndarray, int]:
+    """PSIS-LOO type assignment by the Bayesian mixture, K over ``k_min .. k_max``: ``(right [P], p_max [P], chosen K)``."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", (ConvergenceWarning, CriterionWarning))
-        sel = fit_selected(sessions, task, "types", k_max=k_max, seed=seed, progress=False, **fit_kwargs)
+        sel = fit_selected(sessions, task, "types", values=range(k_min, k_max + 1), seed=seed, progress=False,
+                           **fit_kwargs)
     probs = sel.best.posterior["type_probs"].mean(("chain", "draw")).values
     truth = np.asarray(truth)
     right = np.array([_named(probs, truth, i) for i in range(len(truth))])
@@ -91,12 +94,13 @@ def calibration(p_max, right, bins=(0.5, 0.6, 0.7, 0.8, 0.9, 0.99, 1.0001)) -> l
 
 
 def accuracy_study(num_studies: int = 20, *, num_participants: int = 18, num_demonstrations: int = 3,
-                   deviation: float = 0.05, k_max: int = 3, seed: int = 0, methods=("hard-em", "bayes"),
-                   **fit_kwargs) -> dict:
+                   deviation: float = 0.05, k_max: int = 3, k_min: int = 1, seed: int = 0,
+                   methods=("hard-em", "bayes"), **fit_kwargs) -> dict:
     """Assignment accuracy of hard EM and the Bayesian mixture over simulated studies.
 
     Types are drawn per participant with probability 1/2 each; hole orders at random per
-    demonstration.
+    demonstration. Both methods choose K in ``k_min .. k_max`` (``k_min = k_max = 2`` fixes
+    it: where the criterion picks one type, every probability is 1 and calibration says nothing).
 
     Returns:
       ``{method: {"accuracy": share right over all participants, "per_study": [...],
@@ -117,10 +121,12 @@ def accuracy_study(num_studies: int = 20, *, num_participants: int = 18, num_dem
         logs, truth = simulate_demonstrations(task, types, key_sim, num_demonstrations, deviation=deviation)
         for m in methods:
             if m == "hard-em":
-                right, p_max, ks = hard_em_loo(joint_counts(logs, task), truth.type, k_max=k_max, seed=seed + s)
+                right, p_max, ks = hard_em_loo(joint_counts(logs, task), truth.type, k_max=k_max, k_min=k_min,
+                                               seed=seed + s)
                 chosen = int(np.bincount(ks).argmax())
             else:
-                right, p_max, chosen = bayes_loo(logs, task, truth.type, k_max=k_max, seed=seed + s, **fit_kwargs)
+                right, p_max, chosen = bayes_loo(logs, task, truth.type, k_max=k_max, k_min=k_min, seed=seed + s,
+                                                 **fit_kwargs)
             r = results[m]
             r["right"].extend(right.tolist())
             r["p_max"].extend(p_max.tolist())
