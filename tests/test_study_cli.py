@@ -25,9 +25,10 @@ def test_json_prints_one_object(capsys):
 def test_table_shows_the_paper_beside_the_study(capsys):
     assert main(["study", "oscillation", "--participants", "40", "--quiet"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert "paper" in lines[0] and "study" in lines[0]
-    assert lines[1].split()[0] == "1" and lines[1].endswith("0.230")
-    assert lines[2].split()[0] == "3" and lines[2].endswith("-")
+    assert lines[0] == "misread: share by memory k"
+    assert "paper" in lines[1] and "study" in lines[1]
+    assert lines[2].split()[0] == "1" and lines[2].endswith("0.230")
+    assert lines[3].split()[0] == "3" and lines[3].endswith("-")
 
 
 def test_every_registered_study_has_a_table_row_per_cell():
@@ -37,6 +38,6 @@ def test_every_registered_study_has_a_table_row_per_cell():
     fake = {"similarity": {"cross-training": {"mean": 0.9, "ci95": [0.8, 1.0]}, "reward-assignment": {"mean": 0.7,
             "ci95": [0.6, 0.8]}}, "entropy_rate": {"cross-training": [1.0]},
             "paper": {"cross-training": 0.96, "reward-assignment": 0.75}}
-    rows = table("cross-training", fake).splitlines()[1:]
+    rows = table("cross-training", fake).splitlines()[2:]
     assert [r.split()[0] for r in rows] == ["cross-training", "reward-assignment"]
     assert rows[0].split()[1] == "0.900" and rows[0].endswith("0.960")

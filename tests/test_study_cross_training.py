@@ -207,7 +207,8 @@ def test_coadapt_study_cross_training_json_and_table(capsys):
     assert out["settings"]["participants"] == 2 and out["settings"]["seed"] == 1
     assert main(["study", "cross-training", "--participants", "2", "--quiet"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[1].split()[0] == "cross-training" and lines[1].endswith("0.960")
-    assert lines[2].split()[0] == "reward-assignment" and lines[2].endswith("0.750")
+    assert lines[0] == "similarity: mean"
+    assert lines[2].split()[0] == "cross-training" and lines[2].endswith("0.960")
+    assert lines[3].split()[0] == "reward-assignment" and lines[3].endswith("0.750")
     assert main(["study", "cross-training", "--participants", "1", "--quiet"]) == 2
     assert "participants must be at least 2" in capsys.readouterr().err

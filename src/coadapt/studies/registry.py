@@ -44,12 +44,17 @@ def table(name: str, result: dict) -> str:
 
     Example:
       >>> print(table("x", {"misread": {"1": {"share": 0.4, "ci95": [0.3, 0.5]}}, "paper": {"1": 0.23}}))
+      misread: share by memory k
       x                   study  95% interval      paper
       1                   0.400  [0.300, 0.500]    0.230
     """
     paper = result.get("paper", {})
-    block = next((v for k, v in result.items() if k != "paper" and isinstance(v, dict) and set(paper) <= set(v)), {})
+    key, block = next(((k, v) for k, v in result.items() if k != "paper" and isinstance(v, dict) and set(paper) <= set(v)),
+                      ("", {}))
+    measure = next((m for values in block.values() for m in MEASURES if m in values), "")
     lines = [f"{name:<18} {'study':>6}  {'95% interval':<16} {'paper':>6}"]
+    if key:
+        lines.insert(0, f"{key}: {measure}" + (" by memory k" if key == "misread" else ""))
     for cell, values in block.items():
         figure = next((values[m] for m in MEASURES if m in values), float("nan"))
         lo, hi = values.get("ci95", (float("nan"), float("nan")))
