@@ -98,3 +98,25 @@ def sessions_from_arrays(
         condition=np.asarray(condition if condition is not None else [""] * num_sessions),
         round=np.asarray(round if round is not None else [-1] * num_sessions, dtype=np.int32),
     )
+
+
+def take_participants(sessions: Sessions, people) -> Sessions:
+    """The sessions of ``people`` (participant indices), renumbered ``0 .. len(people) - 1`` in that order.
+
+    Example:
+      >>> from coadapt.tasks import table_carrying
+      >>> task = table_carrying()
+      >>> s = sessions_from_arrays([[4], [5], [6]], [[0], [0], [0]], [[1], [0], [0]], [[True]] * 3, [0, 1, 2], task)
+      >>> one = take_participants(s, [2])
+      >>> one.num_participants, one.state.tolist()
+      (1, [[6]])
+    """
+    people = np.asarray(people, np.int64)
+    keep = np.isin(np.asarray(sessions.participant), people)
+    renumber = np.full(sessions.num_participants, -1, np.int64)
+    renumber[people] = np.arange(len(people))
+    return sessions._replace(
+        state=sessions.state[keep], robot_action=sessions.robot_action[keep], human_action=sessions.human_action[keep],
+        mask=sessions.mask[keep], participant=renumber[np.asarray(sessions.participant)[keep]].astype(np.int32),
+        session_ids=sessions.session_ids[keep], participant_ids=np.asarray(sessions.participant_ids)[people],
+        condition=np.asarray(sessions.condition)[keep], round=np.asarray(sessions.round)[keep])

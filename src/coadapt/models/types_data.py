@@ -172,3 +172,15 @@ def _check_range(values: np.ndarray, mask: np.ndarray, size: int, what: str) -> 
     real = values[mask]
     if real.size and (real.min() < 0 or real.max() >= size):
         raise InputError(f"{what} index out of range 0..{size - 1} on a real step")
+
+
+def take_rows(counts: JointCounts, index) -> JointCounts:
+    """The counts of participants ``index`` (an int or int array), in that order.
+
+    Example:
+      >>> c = count_tokens([[0, 1], [1, 1]], [[True] * 2] * 2, [0, 1], 2, 2)
+      >>> take_rows(c, 1).num_participants
+      1
+    """
+    index = np.atleast_1d(np.asarray(index))
+    return JointCounts(counts.start[index], counts.transitions[index], counts.sequences[index], counts.num_tokens)

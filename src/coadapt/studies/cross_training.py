@@ -39,7 +39,7 @@ import jax
 import numpy as np
 
 from coadapt.errors import InputError
-from coadapt.logs import sessions_from_arrays
+from coadapt.logs import sessions_from_arrays, take_participants
 from coadapt.models import mental_model
 from coadapt.robots.reward_assignment import SarsaParams, Teacher, greedy, initial_state, play_episodes
 from coadapt.studies import trainers as tr
@@ -145,7 +145,7 @@ def train(trainers: tr.Trainer, condition: str, key, *, rounds: int = 3, r: floa
                 learner, ep = play_episodes(d, learner, people, k_ep, r=r, params=params, learn=True, max_steps=max_steps)
                 models = [mental_model.forward_update(m, d, _sessions(task, d, ep, p)) for p, m in enumerate(models)]
             policy = np.asarray(greedy(learner.q, d.robot_valid), np.int64)
-        sim[:, k] = [mental_model.similarity(d, policy[p], _one(notes, p))[0] for p in range(num_p)]
+        sim[:, k] = [mental_model.similarity(d, policy[p], take_participants(notes, [p]))[0] for p in range(num_p)]
         ent[:, k] = [mental_model.entropy_rate(m, d, preferred[p], keep[p]) for p, m in enumerate(models)]
     kind, order = tr.strategy(trainers, rounds)
     placing, _ = tr.preferences(d, kind, order)
@@ -155,14 +155,6 @@ def train(trainers: tr.Trainer, condition: str, key, *, rounds: int = 3, r: floa
     return {"similarity": sim, "entropy_rate": ent, "entropy_rate_initial": entropy0, "policy": policy,
             **_task_metrics(d, execution)}
 
-
-def _one(sessions, p: int):
-    """Session ``p`` of `Sessions` alone (its participant renumbered 0)."""
-    return sessions._replace(state=sessions.state[p : p + 1], robot_action=sessions.robot_action[p : p + 1],
-                             human_action=sessions.human_action[p : p + 1], mask=sessions.mask[p : p + 1],
-                             participant=np.zeros(1, np.int32), session_ids=sessions.session_ids[p : p + 1],
-                             participant_ids=sessions.participant_ids[:1], condition=sessions.condition[p : p + 1],
-                             round=sessions.round[p : p + 1])
 
 
 def _summary(values, seed: int = 0) -> dict:

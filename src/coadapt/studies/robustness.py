@@ -143,9 +143,10 @@ import numpy as np
 import scipy.stats
 
 from coadapt.errors import ConvergenceWarning, InputError
+from coadapt.logs import take_participants
 from coadapt.models import mental_model, types_em
 from coadapt.models.drill_rewards import FEATURES, drill_features, fit_type_rewards, human_probs_from_counts
-from coadapt.models.types_data import JointCounts, joint_counts
+from coadapt.models.types_data import JointCounts, joint_counts, take_rows
 from coadapt.models.types_mixture import new_user_types
 from coadapt.planning import MOMDP, evaluate_policy, qmdp_policy, solution_policy, solve, validate_momdp
 from coadapt.planning.types_momdp import type_momdp
@@ -302,24 +303,6 @@ def tree_value(policy, d, human_probs, reward, *, max_depth: int = 300, max_node
 # ------------------------------------------------------------------ the pieces of one fold
 
 
-def _take(sessions, people):
-    """The sessions of ``people`` (indices), renumbered ``0 .. len(people) - 1`` in that order."""
-    people = np.asarray(people, np.int64)
-    keep = np.isin(np.asarray(sessions.participant), people)
-    renumber = np.full(sessions.num_participants, -1, np.int64)
-    renumber[people] = np.arange(len(people))
-    return sessions._replace(
-        state=sessions.state[keep], robot_action=sessions.robot_action[keep], human_action=sessions.human_action[keep],
-        mask=sessions.mask[keep], participant=renumber[np.asarray(sessions.participant)[keep]].astype(np.int32),
-        session_ids=sessions.session_ids[keep], participant_ids=np.asarray(sessions.participant_ids)[people],
-        condition=np.asarray(sessions.condition)[keep], round=np.asarray(sessions.round)[keep])
-
-
-def _rows(counts: JointCounts, index) -> JointCounts:
-    index = np.atleast_1d(np.asarray(index))
-    return JointCounts(counts.start[index], counts.transitions[index], counts.sequences[index], counts.num_tokens)
-
-
 def _point_draws(weights, start, transition) -> dict:
     """One point estimate as a single draw for `new_user_types`."""
     return {"weights": jnp.asarray(weights)[None], "start": jnp.asarray(start)[None],
@@ -451,8 +434,8 @@ def _fold_robots(i, sessions, counts, truth, task, d, expert, *, types_method, h
     """The robots of fold ``i`` (participant ``i`` left out) and what the fold learned."""
     num_p = len(truth)
     rest = np.flatnonzero(np.arange(num_p) != i)
-    train, me = _take(sessions, rest), _take(sessions, [i])
-    train_counts, my_counts = _rows(counts, rest), _rows(counts, [i])
+    train, me = take_participants(sessions, rest), take_participants(sessions, [i])
+    train_counts, my_counts = take_rows(counts, rest), take_rows(counts, [i])
     times = {}
     t0 = time.perf_counter()
     start, transition, draws, members = _fit_types(train, train_counts, task, types_method, seed + i, svi_steps,

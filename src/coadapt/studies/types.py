@@ -28,13 +28,9 @@ import numpy as np
 from coadapt.errors import ConvergenceWarning, CriterionWarning
 from coadapt.inference import fit_selected
 from coadapt.models import types_em
-from coadapt.models.types_data import JointCounts, joint_counts
+from coadapt.models.types_data import JointCounts, joint_counts, take_rows
 from coadapt.tasks import get_task, simulate_demonstrations
 
-
-def _rows(counts: JointCounts, index) -> JointCounts:
-    index = np.atleast_1d(index)
-    return JointCounts(counts.start[index], counts.transitions[index], counts.sequences[index], counts.num_tokens)
 
 
 def _named(probs, truth, me):
@@ -57,11 +53,11 @@ def hard_em_loo(counts: JointCounts, truth, *, k_max: int = 3, k_min: int = 1, s
     right, p_max, ks = np.zeros(num_p, bool), np.zeros(num_p), []
     for i in range(num_p):
         rest = np.flatnonzero(np.arange(num_p) != i)
-        train = _rows(counts, rest)
+        train = take_rows(counts, rest)
         result, _ = types_em.select_num_types(train, k_max, k_min=k_min, seed=seed + i)
         ks.append(int(result.num_nonempty))
         q_train = np.asarray(types_em.type_probabilities(train, result))
-        q_me = np.asarray(types_em.type_probabilities(_rows(counts, [i]), result))[0]
+        q_me = np.asarray(types_em.type_probabilities(take_rows(counts, [i]), result))[0]
         probs = np.insert(q_train, i, q_me, axis=0)
         right[i] = _named(probs, np.asarray(truth), i)
         p_max[i] = q_me.max()
