@@ -17,3 +17,10 @@ from coadapt.tasks.decisions import Decisions, decision_steps, decisions
 
 __all__ += ["Decisions", "decision_steps", "decisions"]
 from coadapt.tasks import overcooked  # noqa: E402,F401 - registers the overcooked-<layout> tasks
+from coadapt.tasks.objects import (Action, Agent, HoldLimit, Item, ObjectTables, ObjectTask, Rewards, compile_task,
+                                   object_tables)
+
+__all__ += ["Action", "Agent", "HoldLimit", "Item", "ObjectTables", "ObjectTask", "Rewards", "compile_task", "object_tables"]
+from coadapt.tasks.activities import environments, recipe, recipe_objects, table_setting, table_setting_objects  # registers recipe, table-setting
+
+__all__ += ["environments", "recipe", "recipe_objects", "table_setting", "table_setting_objects"]

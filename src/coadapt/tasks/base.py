@@ -8,7 +8,7 @@ has ``modes = ()``, mode tables of shape ``[0, X]`` and ``preferred_mode = -1``.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -39,6 +39,8 @@ class Task(NamedTuple):
       human_first: False when the two act at once (table carrying); True when the human
         acts first in each step and the robot chooses knowing that action (place-and-drill).
         `coadapt.tasks.decisions` builds the robot's decision states from it.
+      objects: the `ObjectTables` of a task compiled from an object description
+        (`coadapt.tasks.objects`); None otherwise.
     """
 
     name: str
@@ -58,6 +60,7 @@ class Task(NamedTuple):
     goals: tuple = ()
     valid: np.ndarray | None = None
     human_first: bool = False
+    objects: Any = None
 
     def goal_state(self, name: str) -> int:
         for goal, state in self.goals:
