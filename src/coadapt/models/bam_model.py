@@ -39,10 +39,11 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 import numpyro.distributions as dist
-from jax.scipy.special import betaln, logsumexp
+from jax.scipy.special import logsumexp
 
 from coadapt.errors import ImpossibleObservation
 from coadapt.models import bam
+from coadapt.models.quadrature import Nodes, beta_log_weights, beta_params, quadrature_nodes  # noqa: F401 - re-exported
 
 CONCENTRATION_LOC = math.log(5.0)
 CONCENTRATION_SCALE = 1.2
@@ -193,84 +194,7 @@ def row_log_lik(alpha, eps, rows, layout: ClassLayout):
     return rows @ dep_log_probs(alpha, eps, layout).T
 
 
-# --- quadrature in logit space ------------------------------------------------------------
-
-
-class Nodes(NamedTuple):
-    """Quadrature nodes for Beta integrals on [0, 1] (tanh-sinh in logit space).
-
-    ``∫ Beta(a; A, B) f(a) da ≈ Σ_j exp(A log_a_j + B log_b_j + log_c_j
-    - tail_a_j log A - tail_b_j log B - betaln(A, B)) f(a_j)``.
-
-    Attributes:
-      alpha: ``[Q]`` node values (the two tails sit at exactly 0 and 1).
-      log_a: ``[Q]`` log alpha (computed from the logit: exact in float32).
-      log_b: ``[Q]`` log (1 - alpha).
-      log_c: ``[Q]`` log of the rest of the weight (step, Jacobian, trapezoid ends).
-      tail_a, tail_b: ``[Q]`` 1 on the closed-form tail nodes at 0 and 1.
-      t: ``[Q]`` the node's position on the uniform ``t`` grid (tails at the ends).
-    """
-
-    alpha: jax.Array
-    log_a: jax.Array
-    log_b: jax.Array
-    log_c: jax.Array
-    tail_a: jax.Array
-    tail_b: jax.Array
-    t: jax.Array
-
-
-def quadrature_nodes(num_nodes: int = 128, t_max: float = 3.5) -> Nodes:
-    """Nodes ``alpha = sigmoid(pi sinh t)``, ``t`` uniform on ``[-t_max, t_max]``, plus tails.
-
-    The mass below the first node is ``∫_0^{a_lo} a^(A-1) (1-a)^(B-1) da ≈ a_lo^A / A``
-    (and the mirror image at 1), with the integrand's other factor taken at 0 (at 1).
-
-    Example:
-      >>> import jax.numpy as jnp
-      >>> n = quadrature_nodes()
-      >>> w = beta_log_weights(n, 0.3, 2.0)      # Beta(0.3, 2) integrates to one
-      >>> round(float(jnp.exp(w).sum()), 5)
-      1.0
-    """
-    t = np.linspace(-t_max, t_max, num_nodes)
-    h = t[1] - t[0]
-    x = math.pi * np.sinh(t)
-    log_a = -np.logaddexp(0.0, -x)
-    log_b = -np.logaddexp(0.0, x)
-    log_c = np.log(h) + np.log(math.pi * np.cosh(t))
-    log_c[[0, -1]] += np.log(0.5)
-    alpha = 1.0 / (1.0 + np.exp(-x))
-    one = np.ones(1)
-    return Nodes(
-        alpha=jnp.asarray(np.concatenate([[0.0], alpha, [1.0]]), jnp.float32),
-        log_a=jnp.asarray(np.concatenate([log_a[:1], log_a, [0.0]]), jnp.float32),
-        log_b=jnp.asarray(np.concatenate([[0.0], log_b, log_b[-1:]]), jnp.float32),
-        log_c=jnp.asarray(np.concatenate([[0.0], log_c, [0.0]]), jnp.float32),
-        tail_a=jnp.asarray(np.concatenate([one, np.zeros(num_nodes), 0 * one]), jnp.float32),
-        tail_b=jnp.asarray(np.concatenate([0 * one, np.zeros(num_nodes), one]), jnp.float32),
-        t=jnp.asarray(np.concatenate([[-t_max - h], t, [t_max + h]]), jnp.float32),
-    )
-
-
-def beta_log_weights(nodes: Nodes, a, b):
-    """``[..., Q]`` log quadrature weights of Beta(a, b) (sum to ~1)."""
-    a = jnp.asarray(a)[..., None]
-    b = jnp.asarray(b)[..., None]
-    return (
-        a * nodes.log_a
-        + b * nodes.log_b
-        + nodes.log_c
-        - nodes.tail_a * jnp.log(a)
-        - nodes.tail_b * jnp.log(b)
-        - betaln(a, b)
-    )
-
-
-def beta_params(alpha_mean, alpha_concentration):
-    """``(a, b)`` of the population Beta from its mean and concentration."""
-    return alpha_mean * alpha_concentration, (1.0 - alpha_mean) * alpha_concentration
-
+# --- quadrature in logit space (coadapt.models.quadrature, shared with other 1-D latents) ---
 
 def collapsed_row_log_lik(alpha_mean, alpha_concentration, eps, rows, layout: ClassLayout, nodes: Nodes):
     """``[U]`` log p(row | alpha_mean, alpha_concentration, eps), alpha integrated out."""
