@@ -14,3 +14,8 @@ from coadapt.tasks.robots import fixed_robot, follow_robot
 
 __all__ = ["cross_training_robot", "decision_robot", "decision_values", "fixed_robot", "follow_robot", "mutual_robot",
            "replaying_user", "rollout_decisions", "SarsaParams", "SarsaState", "Teacher", "play_episodes", "sarsa_lambda"]
+from coadapt.robots.q_learning import (QLearningResult, QTask, distributed_q_learning, distributed_q_update,  # noqa: E402
+                                       eps_greedy_probs, greedy_robot_actions, q_learning_robot, q_task)
+
+__all__ += ["QLearningResult", "QTask", "distributed_q_learning", "distributed_q_update", "eps_greedy_probs",
+            "greedy_robot_actions", "q_learning_robot", "q_task"]
