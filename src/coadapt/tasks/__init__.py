@@ -7,9 +7,9 @@ __all__ = ["Task", "get_task", "register_task", "task_names", "table_carrying"]
 from coadapt.tasks.simulate import HumanPolicy, RobotPolicy, Rollout, rollout, simulate, task_arrays
 
 __all__ += ["HumanPolicy", "RobotPolicy", "Rollout", "rollout", "simulate", "task_arrays"]
-from coadapt.tasks.robots import fixed_robot, follow_robot, state_table_robot
+from coadapt.tasks.robots import fixed_robot, follow_robot, random_robot, state_table_robot
 
-__all__ += ["fixed_robot", "follow_robot", "state_table_robot"]
+__all__ += ["fixed_robot", "follow_robot", "random_robot", "state_table_robot"]
 from coadapt.tasks.drill import Demonstrations, expert_rewards, joint_sequence, place_and_drill, simulate_demonstrations
 
 __all__ += ["Demonstrations", "expert_rewards", "joint_sequence", "place_and_drill", "simulate_demonstrations"]

@@ -1,4 +1,4 @@
-"""Robots that need no model of the person: Fixed and Follow.
+"""Robots that need no model of the person: Fixed, Follow and Chance (random).
 
 They live with the tasks (not in `coadapt.robots`) so that lower levels, such as
 simulation-based calibration in `coadapt.inference`, can simulate with them. Their
@@ -8,7 +8,9 @@ tables as leaves, so a freshly built robot does not recompile `coadapt.tasks.rol
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.tree_util import Partial
 
 from coadapt.tasks.simulate import RobotPolicy
@@ -87,3 +89,28 @@ def follow_robot(task, initial_mode: str | None = None) -> RobotPolicy:
         act=Partial(_act_by_mode, jnp.asarray(task.robot_mode_action)),
         update=Partial(_follow, jnp.asarray(task.human_action_mode)),
     )
+
+
+def _act_at_random(log_valid, state, x, key):
+    return jax.random.categorical(key, log_valid[x]).astype(jnp.int32)
+
+
+def random_robot(task) -> RobotPolicy:
+    """The Chance robot: uniform over its valid actions in each state (every action when the
+    task has no validity table for the robot).
+
+    Example:
+      >>> import jax
+      >>> from coadapt.tasks import get_task
+      >>> task = get_task("recipe")
+      >>> robot = random_robot(task)
+      >>> a = robot.act(robot.init(None), task.num_states - 1, jax.random.PRNGKey(0))   # the goal: only wait
+      >>> task.robot_actions[int(a)]
+      'wait'
+    """
+    if task.objects is not None:
+        valid = np.asarray(task.objects.robot_valid, bool)
+    else:
+        valid = np.ones((task.num_states, len(task.robot_actions)), bool)
+    log_valid = jnp.asarray(np.where(valid, 0.0, -np.inf), jnp.float32)
+    return RobotPolicy(init=Partial(_zero), start=Partial(_same), act=Partial(_act_at_random, log_valid), update=Partial(_same))
