@@ -2,7 +2,8 @@
 
 `tree_value` is checked against `decision_values` (a fixed robot) and against a plain recursive
 enumeration of the user's branches (a belief-tracking robot whose belief moves); the
-cross-training robot's loss on one written-out user; a reduced study (6 participants of whom 2
+cross-training robot's loss on written-out users (the thesis's prior knowledge off the demonstrated path, a
+deviation of the user's own demonstrations, a rewarded wait in place); a reduced study (6 participants of whom 2
 are left out in turn, hard EM, three eps values) against what the thesis's figure shows, as far
 as it holds in this simulation (the assertions' comments and the module docstring of
 `coadapt.studies.robustness` say what holds and what does not).
@@ -19,9 +20,9 @@ from coadapt.models.drill_rewards import drill_features
 from coadapt.planning import fixed_policy, qmdp_policy
 from coadapt.planning.types_momdp import type_momdp
 from coadapt.robots import decision_values, replaying_user
-from coadapt.studies.robustness import (MEASURES, PLACING, ROBOTS, _names, interval, learned_rewards,
-                                        robustness_study, tree_value)
-from coadapt.tasks import decisions, expert_rewards, get_task
+from coadapt.studies.robustness import (MEASURES, PLACING, ROBOTS, _names, cross_training_policy, interval,
+                                        learned_rewards, robustness_study, tree_value)
+from coadapt.tasks import decisions, expert_rewards, get_task, simulate_demonstrations
 from coadapt.tasks.drill import EMPTY, PLACED, STATUS, WAIT
 
 TASK = get_task("place-and-drill")
@@ -145,6 +146,64 @@ def test_cross_training_replays_a_deviation_of_its_own_demonstrations():
     assert np.all(np.diff(value["cross"]) < -0.05)  # falls with eps: the unsafe drill costs the safe user 3
 
 
+def _clean_user(kind: str, order):
+    """One participant's three demonstrations without deviations (the simulator with ``deviation=0``)."""
+    logs, _ = simulate_demonstrations(TASK, [kind], jax.random.PRNGKey(0), 3, deviation=0.0, order=[order])
+    return logs
+
+
+def _values(robot, logs, kind: int):
+    """The robot's return under the user's true type's expert reward, per eps of `EPS`."""
+    pref = np.repeat(expert_rewards(D)[kind][:, :, None], 4, axis=2)
+    return np.array([decision_values(D, robot, replaying_user(D, logs, e, random_actions=PLACING), reward=pref)[D.start]
+                     for e in EPS])
+
+
+def test_cross_training_with_the_thesis_prior_acts_on_it_off_the_demonstrated_path():
+    """Fig. 5-5's mechanism: the thesis's cross-training prior is "clearly different from the participant's
+    preference" (Sec. 4.2.3). An efficient user's robot starts from the safe expert's reward: on the user's own
+    path the demonstrations (r = 5 each) win and it matches the efficient rule; once a random placing leaves the
+    path it waits as the safe type would, and loses more as eps grows. With the team reward as prior (the
+    ``cross-task`` robot) the unexplored states already favour drilling at once: flat. A safe user's robot
+    (prior: the efficient expert's reward) does not lose: drilling while a hole is empty would leave the rewarded
+    demonstrated states for good, so waiting is worth more there, which is the safe preference."""
+    eff = _clean_user("efficient", [0, 1, 2])
+    rule = _values(_drill_first_placed(D), eff, 0)
+    np.testing.assert_allclose(rule, rule[0], atol=1e-9)
+    contrary = _values(cross_training_policy(D, eff, 0), eff, 0)
+    assert contrary[0] == pytest.approx(rule[0], abs=1e-9)
+    assert np.all(np.diff(contrary) < -0.1)
+    np.testing.assert_allclose(_values(cross_training_policy(D, eff, 0, "task", 1.0, None), eff, 0), rule, atol=1e-9)
+    safe = _clean_user("safe", [2, 0, 1])
+    np.testing.assert_allclose(_values(cross_training_policy(D, safe, 1), safe, 1), _values(_safe_rule(D), safe, 1),
+                               atol=1e-9)
+    with pytest.raises(InputError, match="cross_reward"):
+        cross_training_policy(D, eff, 0, "expert")
+
+
+def test_a_demonstrated_wait_in_place_becomes_a_rewarded_loop():
+    """Why the thesis-protocol robot is already worse at eps = 0 for some simulated users: in one of a safe user's
+    three demonstrations the drill of A was put off by one step (both waited, all holes full). With r = 5 per
+    demonstration, larger than the step's cost, ``R(PPD|wait, wait) = -1 + 5`` on a self-loop outweighs finishing,
+    and the robot never drills A; with the team reward and r = 1 the loop is worth 0 and the robot finishes."""
+    labels = ["EEE", "EEP", "PEP", "PPP", "PPD", "DPD", "DPD"]
+    x = [[TASK.state_labels.index(v) for v in labels[:6]] + [0], [TASK.state_labels.index(v) for v in labels]]
+    x[1][5] = TASK.state_labels.index("PPD")  # the put-off step: still PPD
+    r_clean, h_clean = [WAIT, WAIT, WAIT, 2, 0, 1, 0], [2, 0, 1, WAIT, WAIT, WAIT, 0]
+    r_late, h_late = [WAIT, WAIT, WAIT, 2, WAIT, 0, 1], [2, 0, 1, WAIT, WAIT, WAIT, WAIT]
+    mask = [[True] * 6 + [False], [True] * 7]
+    logs = sessions_from_arrays([x[0], x[0], x[1]], [r_clean, r_clean, r_late], [h_clean, h_clean, h_late],
+                                [mask[0], mask[0], mask[1]], [0, 0, 0], TASK)
+    z = D.labels.index("PPD|wait")
+    thesis = cross_training_policy(D, logs, 1)
+    assert TASK.robot_actions[thesis[z]] == "wait"
+    assert D.successor[z, WAIT, WAIT] == z  # a self-loop: the person can only wait once every hole is full
+    team = cross_training_policy(D, logs, 1, "task", 1.0, None)
+    assert TASK.robot_actions[team[z]] == "drill_A"
+    v_thesis, v_rule = _values(thesis, logs, 1), _values(_safe_rule(D), logs, 1)
+    assert np.all(v_thesis < v_rule - 5)  # never finishing costs more than the whole task
+
+
 # ------------------------------------------------------------------ pieces
 
 
@@ -170,7 +229,8 @@ def test_interval_is_student_t():
     assert mean == 3.0 and lo == pytest.approx(3 - half) and hi == pytest.approx(3 + half)
 
 
-BAD_OPTIONS = [({"types_method": "nuts"}, "types_method"), ({"eps_grid": (0.0, 1.5)}, "eps"),
+BAD_OPTIONS = [({"types_method": "nuts"}, "types_method"), ({"cross_reward": "expert"}, "cross_reward"),
+               ({"cross_discount": 1.5}, "cross_discount"), ({"eps_grid": (0.0, 1.5)}, "eps"),
                ({"num_participants": 3}, "num_participants"), ({"human_model": "bam"}, "human_model"),
                ({"evaluation": "mc"}, "evaluation"), ({"folds": (0, 6)}, "folds"), ({"folds": (1, 1)}, "folds")]
 
@@ -217,15 +277,22 @@ def test_study_shape(study):
     np.testing.assert_allclose(pref["hand-coded"], pref["hand-coded"][:, :1].repeat(len(EPS), 1), atol=1e-5)
     # the learned MOMDP is as good as the hand-coded one, at eps = 0 and after (IRL's rewards give the same policy)
     np.testing.assert_allclose(pref["learned"], pref["hand-coded"], atol=1e-5)
-    # the cross-training robot matches them on its own demonstrations (here: no left-out user's own deviation lies
-    # on their replayed path; in the full study of seed 1 one does, and it loses at eps = 0 already) and can only lose
-    # as the user deviates. Whether it does lose depends on its demonstrations' deviations (previous test): in this
-    # reduced study it does not, in the full one 2 of 18 users lose (seed 0), 0 to 5 with other seeds.
-    np.testing.assert_allclose(pref["cross-training"][:, 0], pref["hand-coded"][:, 0], atol=1e-5)
+    # the cross-training robot (the thesis's protocol: a prior contrary to the user's preference) can only lose
+    # against the type's own policy, and it does lose as the user deviates: the efficient user (fold 0) is led into
+    # states their demonstrations never visited, where the robot waits as the safe prior says
     assert np.all(pref["cross-training"] <= pref["hand-coded"] + 1e-5)
     assert np.all(np.diff(np.mean(pref["cross-training"], axis=0)) <= 1e-9)
-    # the team reward: the two MOMDPs act alike; no robot's team reward falls with placing-only deviations
+    assert np.all(np.diff(pref["cross-training"][0]) < -0.05)
+    # the earlier reading (team reward as prior, r = 1) matches them on the user's own demonstrations and loses at
+    # most a little (here: nothing; in the full study 9 of 72 users lose, 0.06 on average by eps 0.5)
+    np.testing.assert_allclose(pref["cross-task"][:, 0], pref["hand-coded"][:, 0], atol=1e-5)
+    assert np.all(pref["cross-task"] <= pref["hand-coded"] + 1e-5)
+    assert np.all(np.diff(np.mean(pref["cross-task"], axis=0)) <= 1e-9)
+    # the team reward: the two MOMDPs act alike; placing-only deviations do not lower it for a robot that acts on the
+    # type's preference (nor for cross-task), but the thesis-protocol robot's waiting costs the efficient user steps
     team = {r: np.asarray(study["results"]["team"][r]["values"]) for r in ROBOTS}
     np.testing.assert_allclose(team["learned"], team["hand-coded"], atol=1e-5)
     for r in ROBOTS:
-        assert np.all(team[r][:, 1:] >= team[r][:, :1] - 1e-5)
+        if r != "cross-training":
+            assert np.all(team[r][:, 1:] >= team[r][:, :1] - 1e-5)
+    assert np.all(np.diff(team["cross-training"][0]) < 0)

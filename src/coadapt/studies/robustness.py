@@ -42,16 +42,32 @@ Four robots face the left-out user:
   fitted one, not the true types: in every fold measured the two agree on all training
   participants (``train_right`` = 1 in ``folds``), and sharing it isolates the rewards (and
   lets both MOMDPs share one compiled solver per fold);
-* ``cross-training``: the cross-training MDP learned from the left-out user's own
-  demonstrations (`coadapt.models.mental_model.from_demonstrations`: uniform prior
-  transitions with pre-observation count 1, ``r = 1`` per demonstrated state and action) and
-  its optimal policy (`mental_model.solve`), as the thesis does ("We use the demonstrated
-  sequences of the testing subject as input to the cross-training algorithm"). Its initial
-  reward is the task's team reward (``cross_reward="task"``; thesis Fig. 4-1, line 1:
-  "Initialize R(s, a) [...] from prior knowledge about the task"). With ``cross_reward=None``
-  (rewards from the demonstrations only) a demonstration's deviation that waited in place
-  becomes a rewarded self-loop and the robot never finishes (measured: 3 of 9 safe users,
-  at every eps);
+* ``cross-training``: the cross-training MDP learned from the left-out user's own three
+  demonstrations (`cross_training_policy`: `coadapt.models.mental_model.from_demonstrations`,
+  uniform prior transitions with pre-observation count 1 plus the demonstrations' counts,
+  ``R(z, a) += r`` per demonstrated state and action) and its optimal policy by value iteration,
+  as the thesis does ("We use the demonstrated sequences of the testing subject as input to
+  the cross-training algorithm", Sec. 5.7.1). Its prior knowledge is the thesis's protocol for
+  the cross-training algorithm on this task (Sec. 4.2.3, HRI'13 Sec. IV-C; the 18 subjects of
+  Sec. 5.7 demonstrated in a role-switched training phase, so by our reading they are that
+  experiment's cross-training group, 18 of its 36), the same as
+  `coadapt.studies.cross_training`: ``R0`` "clearly different from the participant's
+  preference" (``cross_reward="contrary"``: the expert's reward of the type the user is *not*;
+  an efficient user's robot starts by waiting until all screws are placed, a safe user's by
+  drilling at once), ``r = 5`` (larger than the largest prior cost, 4: "large enough, compared
+  to the initial values of R(s, a)", Sec. 4.1.1), discount 0.9 (Sec. 4.2.3). Sec. 5.7.1 does
+  not restate these settings; they are the ones the thesis documents for this algorithm and
+  these participants. What the MDP knows in a state no demonstration visited is that prior
+  and nothing else: which is what Fig. 5-5's deviations ("leading the execution to previously
+  unexplored parts of the state-space") probe;
+* ``cross-task``: the study's earlier reading of the same algorithm, kept beside it: the task's
+  team reward as ``R0``, ``r = 1``, the task's discount. The team reward already prefers
+  drilling at once (the efficient preference), so off the demonstrated path this robot acts as
+  an efficient user wants, and a safe user's robot is held to waiting by the demonstrated
+  rewards it could still reach; it loses only where the user's own demonstrations deviated.
+  With ``cross_reward=None`` (no prior reward) a demonstration's deviation that waited in place
+  becomes a rewarded self-loop and the robot never finishes (measured with ``r = 1``: 3 of 9
+  safe users, at every eps);
 * ``qmdp``: the QMDP policy (`coadapt.planning.qmdp_policy`) of the learned MOMDP.
 
 **The MOMDPs' human model** (``human_model``): by default each fitted type's counts of the
@@ -100,32 +116,49 @@ step, the opening, so its values are divided by ``gamma``).
 Intervals: per robot and ``eps``, the mean over the left-out participants and a 95% Student-t
 interval over them; the same for paired differences between robots (``differences``).
 
-**Measured** (`benchmarks/robustness_study.py`; 18 participants, 3 demonstrations each, 5%
-deviations, eps 0 .. 0.5, exact evaluation; preference reward, mean over the left-out users):
+**Measured** (`benchmarks/robustness_study.py --seed 0 1 2 3`: four studies of 18 participants,
+3 demonstrations each, 72 left-out users pooled; types by SVI; eps 0 .. 0.5, exact evaluation;
+preference reward; mean [95% Student-t interval over users]; shared 2-core CPU under load):
 
-* seed 0, SVI types: learned = hand-coded = QMDP = -4.075 at every eps (the same policy in
-  all 18 folds: IRL's rewards give the expert's policies); cross-training -4.075 at eps 0,
-  falling to -4.125 at 0.5 (paired difference to learned -0.050, 95% [-0.122, 0.022]): only 2
-  of 18 users lose, 0.45 each. Hard EM gives the identical table.
-* hard EM, seeds 1, 2, 3: learned - hand-coded 0 everywhere but seed 3 (-0.008 at eps 0.5,
-  one fold); cross-training - learned at eps 0 / 0.5: -0.107 / -0.143, 0 / 0, -0.100 / -0.253
-  (95% [-0.504, -0.002]).
-* So the figure's shape holds in direction but is small: the cross-training robot loses only
-  where the user's random placing reaches a state in which one of their *own* demonstrations
-  deviated (e.g. the safe demonstrator drilled a screw at once); its MDP rewards that action
-  and it repeats it, where the MOMDPs pool the type's 17 participants
-  (`tests/test_robustness.py` shows this on one user). Elsewhere its task-reward
-  initialisation and the demonstrated rewards after all holes are placed steer it as the
-  type would. Under the team reward the MOMDPs are flat and cross-training slightly *gains*
-  (its unsafe drills shorten the task), so Fig. 5-5's degradation does not show there.
-* ``random_actions=None`` (random waits too): every robot loses with eps (preference at eps 0.5:
-  learned and QMDP -4.819, cross-training -4.854, hand-coded -5.009).
+* demonstrations with 5% deviations (the default): learned = hand-coded = QMDP -4.075
+  [-4.365, -3.786] at eps 0 and -4.077 at 0.5 (learned - hand-coded at 0.5: -0.002 [-0.006,
+  0.002]; one fold of 72 differs). ``cross-training`` -6.119 [-7.575, -4.662] at eps 0, -6.960
+  [-8.329, -5.591] at 0.5; its own change from eps 0 to 0.5 is -0.841 [-1.044, -0.637] per user
+  (38 of 72 lose: all 36 efficient users, -1.67 each on average, and 2 safe ones). It is
+  already worse at eps 0 for 13 users (cross-training - learned -2.043 [-3.429, -0.658]): a
+  demonstration that put a drill off by a step, both waiting with every hole full, gives
+  ``R = R0 + 5 > 0`` on a self-loop, and the robot never finishes (`tests/test_robustness.py`).
+  Fig. 5-5 shows no gap at eps 0; its real demonstrations had no random joint actions.
+  ``cross-task``: -4.127 at eps 0, -4.189 at 0.5, change -0.062 [-0.107, -0.017] (9 of 72 lose).
+  Wall 292 s for the four studies (208 s for the first: compilation).
+* demonstrations without deviations (``--deviation 0``): learned = hand-coded = QMDP =
+  ``cross-task`` -4.075 at every eps; ``cross-training`` -4.075 at eps 0 (no difference), then
+  -4.275, -4.463, -4.640, -4.804, -4.957 [-5.038, -4.877] at 0.5; cross-training - learned at
+  0.5 -0.882 [-1.091, -0.673], every efficient user losing 1.76 and no safe one. This is
+  Fig. 5-5's shape: equal without deviations, the MDP degrading as the user leaves the
+  demonstrated states, the MOMDPs flat. Wall 567 s (a heavier load).
+* Why safe users do not lose under either prior: once a hole is drilled while another is
+  empty, no demonstrated (rewarded) state of a safe demonstrator can be reached again, so the
+  value of waiting exceeds that of drilling whatever ``R0`` says; an efficient user's
+  demonstrated states are left for good by any random placing, and there only ``R0`` speaks.
+* Earlier measurements with ``cross_reward="task"`` (now ``cross-task``), hard EM, seeds 1-3:
+  learned - hand-coded 0 but for one fold; cross-task - learned at eps 0 / 0.5: -0.107 / -0.143,
+  0 / 0, -0.100 / -0.253. ``random_actions=None`` (random waits too): every robot loses with eps
+  (at eps 0.5: learned and QMDP -4.819, cross-task -4.854, hand-coded -5.009).
 * Monte Carlo (`evaluate_policy`, 2000 episodes) agrees with the exact values within its
   standard errors (|z| <= 1.9 on 8 checks with random waits); it took 270 s where the exact
   evaluation takes a few.
-* Time on a shared 2-core CPU (load 4-10): 205-270 s with SVI (its program compiles in
-  ~100 s, then ~2 s a fold), 96-220 s with hard EM; most of the rest is compilation (hard EM,
-  IRL, the solver, which recompiles per fold as the belief grid's classes change).
+* Under the team reward the MOMDPs are flat, ``cross-task`` is flat (it drills as soon as it
+  can), and ``cross-training`` falls (0.5: -6.166 against -5.780 at eps 0 with 5% deviations,
+  -4.488 against -4.075 without): its waiting costs the efficient user steps.
+* The thesis's other settings, and ours: its simulated user replays "the actual action taken
+  by the testing human subject" with probability ``1 - eps``, ours the action they
+  demonstrated in the current world state (random where they never were, which adds to eps
+  once off the path); it ran 100 executions per subject, we take the exact expectation; its
+  "accumulated reward" does not say which reward or discount, ours is the discounted return of
+  the user's true type's expert reward (a robot in a rewarded loop never finishes, so an
+  undiscounted sum would not exist); the pre-observation count does not matter here
+  (measured: 0, 1 and 5 give the same returns at every eps, clean demonstrations, seeds 0 and 1).
 
 Letters: P participants, F folds (left-out participants), E eps values, K types, Z decision states, R robot actions,
 H human actions, N tree nodes.
@@ -155,7 +188,7 @@ from coadapt.robots.decision_rollout import decision_values, replaying_user
 from coadapt.tasks import decision_steps, decisions, expert_rewards, get_task, simulate_demonstrations
 from coadapt.tasks.drill import TYPES
 
-ROBOTS = ("learned", "hand-coded", "cross-training", "qmdp")
+ROBOTS = ("learned", "hand-coded", "cross-training", "cross-task", "qmdp")
 """The robots compared, in the order of the result's tables."""
 MEASURES = ("preference", "team")
 """The accumulated rewards: the user's true type's (expert) reward, and the task's team reward."""
@@ -163,9 +196,11 @@ PLACING = ("place_A", "place_B", "place_C")
 """The thesis's "random placing action" (the default ``random_actions``)."""
 TYPES_METHODS = ("svi", "hard-em")
 HUMAN_MODELS = ("chains", "counts")
+CROSS_REWARDS = ("contrary", "task", None)
+"""The cross-training MDP's prior reward: the other type's expert reward (thesis Sec. 4.2.3), the team reward, none."""
 """The MOMDPs' human model: the fitted Markov chains, or each fitted type's counts (IRL's model)."""
 DIFFERENCES = (("learned", "hand-coded"), ("cross-training", "learned"), ("cross-training", "hand-coded"),
-               ("qmdp", "learned"))
+               ("cross-task", "learned"), ("qmdp", "learned"))
 """The paired differences reported (first minus second)."""
 DEFAULT_EPS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 
@@ -429,8 +464,39 @@ def _counts_branches(d, train, members, num_types: int = 2) -> np.ndarray:
     return np.stack(probs, axis=-1)
 
 
+def cross_training_policy(d, me, own_type: int, cross_reward="contrary", r: float = 5.0, discount: float | None = 0.9,
+                          pre_observation_count: float = 1.0) -> np.ndarray:
+    """int64 ``[Z]``: the cross-training robot of one user, from their demonstrations (module docstring).
+
+    `mental_model.from_demonstrations` (transitions: uniform prior with ``pre_observation_count``
+    plus the demonstrations' counts; rewards: the prior ``R0`` plus ``r`` per demonstrated
+    state and action), solved by value iteration with ``discount`` (``None``: the task's).
+    ``R0``: ``"contrary"``, the expert's reward of the type the user is *not*
+    (``expert_rewards(d)[1 - own_type]``, the thesis's "clearly different from the
+    participant's preference", Sec. 4.2.3); ``"task"``, the team reward; ``None``, zero.
+
+    Example:
+      >>> import jax
+      >>> from coadapt.tasks import decisions, get_task, simulate_demonstrations
+      >>> task = get_task("place-and-drill"); d = decisions(task)
+      >>> me, _ = simulate_demonstrations(task, ["efficient"], jax.random.PRNGKey(0), 3, deviation=0.0, order=[[0, 1, 2]])
+      >>> pi = cross_training_policy(d, me, 0)   # an efficient user: the prior is the safe expert's reward
+      >>> [task.robot_actions[pi[d.labels.index(z)]] for z in ("EEE|place_A", "EEE|place_C")]   # shown; never shown
+      ['drill_A', 'wait']
+      >>> pi = cross_training_policy(d, me, 0, "task", r=1.0, discount=None)   # the team reward as prior
+      >>> task.robot_actions[pi[d.labels.index("EEE|place_C")]]
+      'drill_C'
+    """
+    if cross_reward not in CROSS_REWARDS:
+        raise InputError(f"cross_training_policy: cross_reward {cross_reward!r} (expected 'contrary', 'task' or None)")
+    prior = expert_rewards(d)[1 - int(own_type)] if cross_reward == "contrary" else cross_reward
+    model = mental_model.from_demonstrations(d, me, pre_observation_count=pre_observation_count, r=float(r),
+                                             initial_reward=prior)
+    return np.asarray(mental_model.solve(model, d, discount=discount)[1], np.int64)
+
+
 def _fold_robots(i, sessions, counts, truth, task, d, expert, *, types_method, human_model, seed, svi_steps, svi_draws,
-                 resolution, qmdp, irl_l2, cross_reward):
+                 resolution, qmdp, irl_l2, cross_reward, cross_r, cross_discount):
     """The robots of fold ``i`` (participant ``i`` left out) and what the fold learned."""
     num_p = len(truth)
     rest = np.flatnonzero(np.arange(num_p) != i)
@@ -465,12 +531,12 @@ def _fold_robots(i, sessions, counts, truth, task, d, expert, *, types_method, h
     sol = solve(learned, resolution, progress=False, lower_bound=False)
     robots = {"learned": solution_policy(sol, learned)}
     robots["hand-coded"] = solution_policy(solve(hand, resolution, progress=False, lower_bound=False), hand)
-    model = mental_model.from_demonstrations(d, me, initial_reward=cross_reward)
-    robots["cross-training"] = np.asarray(mental_model.solve(model, d)[1], np.int64)
+    own = int(truth[i])  # the user's stated preference: what the thesis's prior knowledge was chosen against
+    robots["cross-training"] = cross_training_policy(d, me, own, cross_reward, cross_r, cross_discount)
+    robots["cross-task"] = cross_training_policy(d, me, own, "task", 1.0, None)
     if qmdp:
         robots["qmdp"] = qmdp_policy(learned)
     times["plan"] = time.perf_counter() - t0
-    own = int(truth[i])
     info = {
         "names": list(labels),
         "train_right": float(np.mean(names[members] == truth[rest])),
@@ -506,7 +572,8 @@ def _evaluate(robot, d, user, rewards, evaluation, key, num_episodes, horizon, m
 
 def robustness_study(num_participants: int = 18, num_demonstrations: int = 3, deviation: float = 0.05,
                      eps_grid=DEFAULT_EPS, *, seed: int = 0, types_method: str = "svi", human_model: str = "counts",
-                     cross_reward="task", random_actions=PLACING,
+                     cross_reward="contrary", cross_r: float = 5.0, cross_discount: float | None = 0.9,
+                     random_actions=PLACING,
                      evaluation: str = "exact", num_episodes: int = 4000, horizon: int | None = None,
                      max_depth: int = 300, resolution: int = 10, svi_steps: int = 2000, svi_draws: int = 400,
                      qmdp: bool = True, irl_l2: float = 0.01, folds=None, progress: bool = False) -> dict:
@@ -525,8 +592,14 @@ def robustness_study(num_participants: int = 18, num_demonstrations: int = 3, de
       human_model: the MOMDPs' branch probabilities: ``"counts"`` (each fitted type's
         `human_probs_from_counts`, the model its IRL reward was learned under) or ``"chains"``
         (the fitted Markov chains, `coadapt.models.types_policy.human_probs`); module docstring.
-      cross_reward: the cross-training MDP's initial reward (`mental_model.initial_model`):
-        ``"task"`` (the team reward, thesis Fig. 4-1 line 1) or ``None`` (demonstrations only).
+      cross_reward: the cross-training MDP's prior reward (`cross_training_policy`):
+        ``"contrary"`` (the thesis's protocol: the expert's reward of the type the user is not),
+        ``"task"`` (the team reward) or ``None`` (demonstrations only).
+      cross_r, cross_discount: its reward increment per demonstrated state and action (5:
+        larger than the largest prior cost, 4, as thesis Sec. 4.1 asks) and its value
+        iteration's discount (0.9, thesis Sec. 4.2.3; ``None``: the task's). The
+        ``cross-task`` robot is always the earlier reading: team reward, ``r = 1``, the task's
+        discount.
       random_actions: the simulated user's random actions (`replaying_user`; ``None``: any valid one).
       evaluation: ``"exact"`` (default) or ``"monte-carlo"`` (`evaluate_policy`, ``num_episodes``
         episodes, ``horizon`` steps; a check).
@@ -561,6 +634,11 @@ def robustness_study(num_participants: int = 18, num_demonstrations: int = 3, de
     """
     eps = _check_options(num_participants, num_demonstrations, deviation, eps_grid, types_method, evaluation,
                          human_model)
+    if cross_reward not in CROSS_REWARDS:
+        raise InputError(f"robustness_study: cross_reward {cross_reward!r} (expected 'contrary', 'task' or None)")
+    if not np.isfinite(float(cross_r)) or (cross_discount is not None and not 0.0 <= float(cross_discount) <= 1.0):
+        raise InputError(f"robustness_study: cross_r must be finite and cross_discount in [0, 1] or None, "
+                         f"got {cross_r} and {cross_discount}")
     num_p = int(num_participants)
     left_out = np.arange(num_p) if folds is None else np.asarray(folds, np.int64).reshape(-1)
     if (len(left_out) == 0 or (left_out < 0).any() or (left_out >= num_p).any()
@@ -587,7 +665,7 @@ def robustness_study(num_participants: int = 18, num_demonstrations: int = 3, de
         robots, me, info, times = _fold_robots(
             i, sessions, counts, truth_types, task, d, expert, types_method=types_method, human_model=human_model,
             seed=seed, svi_steps=svi_steps, svi_draws=svi_draws, resolution=resolution, qmdp=qmdp, irl_l2=irl_l2,
-            cross_reward=cross_reward)
+            cross_reward=cross_reward, cross_r=cross_r, cross_discount=cross_discount)
         for k, v in times.items():
             seconds[k] += v
         fold_info.append({"participant": int(i), **info})
@@ -631,7 +709,8 @@ def robustness_study(num_participants: int = 18, num_demonstrations: int = 3, de
                          "folds": fold_info},
         "settings": {"num_participants": num_p, "num_folds": num_f, "num_demonstrations": int(num_demonstrations),
                      "deviation": float(deviation), "seed": int(seed), "types_method": types_method,
-                     "human_model": human_model, "cross_reward": cross_reward,
+                     "human_model": human_model, "cross_reward": cross_reward, "cross_r": float(cross_r),
+                     "cross_discount": None if cross_discount is None else float(cross_discount),
                      "random_actions": None if random_actions is None else list(random_actions),
                      "evaluation": evaluation, "num_episodes": int(num_episodes) if evaluation != "exact" else 0,
                      "resolution": int(resolution), "irl_l2": float(irl_l2), "irl_features": list(FEATURES),
@@ -663,5 +742,5 @@ def format_table(result: dict, measure: str = "preference") -> str:
     return "\n".join(lines)
 
 
-__all__ = ["DEFAULT_EPS", "MEASURES", "PLACING", "ROBOTS", "format_table", "interval", "learned_rewards",
+__all__ = ["CROSS_REWARDS", "DEFAULT_EPS", "MEASURES", "PLACING", "ROBOTS", "cross_training_policy", "format_table", "interval", "learned_rewards",
            "robustness_study", "tree_value"]
