@@ -206,7 +206,8 @@ def lookahead_q(m: MOMDP, values, resolution: int, log_belief, x):
         nb = belief_update(m, log_belief, x, a, k, o)
         p = _joint_prob(m, b, x, a, k, o)
         idx, w = grid_mod.interpolate(jnp.exp(nb), resolution)
-        return p * (w * values[m.successor[x, a, k], idx]).sum()
+        # a branch of probability zero (an invalid human action) has no defined next belief
+        return jnp.where(p > 0, p * (w * values[m.successor[x, a, k], idx]).sum(), 0.0)
 
     a, k, o = jnp.meshgrid(jnp.arange(num_a), jnp.arange(num_k), jnp.arange(num_o), indexing="ij")
     nxt = jax.vmap(one)(a.ravel(), k.ravel(), o.ravel()).reshape(num_a, num_k * num_o).sum(1)

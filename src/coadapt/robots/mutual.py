@@ -71,10 +71,25 @@ def mutual_robot(task, solution=None, momdp=None, *, k: int = 3, alpha_grid=None
       [[0], [10]]
     """
     from coadapt.models.bam import DEFAULT_ALPHA_GRID
-    from coadapt.planning import bam_momdp, solution_policy, solve
+    from coadapt.planning import bam_momdp
 
     if momdp is None:
         momdp = bam_momdp(task, k=k, alpha_grid=DEFAULT_ALPHA_GRID if alpha_grid is None else alpha_grid, eps=eps, prior=prior)
+    return belief_robot(momdp, solution, carry_belief=carry_belief)
+
+
+def belief_robot(momdp, solution=None, *, carry_belief: bool = True) -> RobotPolicy:
+    """A robot acting by a MOMDP's solution on its exact belief, for any MOMDP whose branch is
+    the human's action (BAM's `bam_momdp`, the habit blend's `coadapt.planning.habit.blend_momdp`).
+
+    Args:
+      momdp: the `coadapt.planning.MOMDP`; its ``successor[x, a_r, a_h]`` moves the robot's
+        observed state, its belief is updated with branch ``a_h``.
+      solution: its `coadapt.planning.Solution` (solved here when ``None``).
+      carry_belief: keep the belief from one session to the next.
+    """
+    from coadapt.planning import solution_policy, solve
+
     if solution is None:
         solution = solve(momdp, progress=False)
     policy = solution_policy(solution, momdp)
