@@ -202,3 +202,25 @@ def test_logs_without_joint_sessions_are_refused_and_missing_solo_warns(task, st
         habit_hooks.features(only_joint, task)
     with pytest.raises(InputError, match="Boltzmann"):
         habit_hooks.features(s, task, rationality="eps", beta=2.0)
+
+
+def test_cli_fit_habit_writes_eta_by_participant(task, study, tmp_path, capsys):
+    import arviz as az
+
+    from coadapt.cli import main
+    from coadapt.logs import write_logs
+
+    logs = tmp_path / "logs.csv"
+    write_logs(study.sessions, str(logs))
+    out = tmp_path / "post.nc"
+    rc = main(["fit", "habit", str(logs), "--task", "recipe", "--out", str(out), "--eta-prior", "uniform", "--eps", "0.1",
+               "--chains", "2", "--draws", "100", "--quiet"])
+    assert rc == 0
+    post = az.from_netcdf(str(out))
+    assert post.posterior["eta"].dims == ("chain", "draw", "participant")
+    assert list(post.posterior["participant"].values) == list(study.sessions.participant_ids)
+    assert "human_action" in post.log_likelihood
+    assert post.posterior.attrs["model"] == "habit" and post.posterior.attrs["task"] == "recipe"
+    assert main(["fit", "habit", str(logs), "--task", "recipe", "--out", str(tmp_path / "x.nc"), "--eps", "2"]) == 2
+    assert "eps" in capsys.readouterr().err
+    assert not (tmp_path / "x.nc").exists()
