@@ -143,3 +143,31 @@ def best_response(task, human_probs, tol: float = 1e-6) -> BestResponse:
     q = np.asarray(out.q[:, :, 0])
     return BestResponse(q, q.max(axis=1), np.argmax(q >= q.max(axis=1, keepdims=True) - 1e-6, axis=1).astype(np.int32),
                         float(out.residual))
+
+
+def policy_value(task, human_probs, actions, tol: float = 1e-8, max_sweeps: int = 100_000) -> np.ndarray:
+    """float64 ``[X]`` the exact value of the robot's action table ``actions`` ``[X]`` against a
+    person acting by ``human_probs`` ``[X, H]`` (iterative policy evaluation).
+
+    Example:
+      >>> from coadapt.tasks import get_task
+      >>> from coadapt.models import habit as hb
+      >>> task = get_task("recipe")
+      >>> opt = hb.optimal_probs(hb.optimal(task), eps=0.1)
+      >>> br = best_response(task, opt)
+      >>> bool(abs(policy_value(task, opt, br.actions)[0] - br.values[0]) < 1e-3)
+      True
+    """
+    probs = _check_table("human_probs", human_probs, task)
+    actions = np.asarray(actions, np.int64)
+    xs = np.arange(task.num_states)
+    reward = np.asarray(task.reward, np.float64)[xs, actions]  # [X, H]
+    nxt = np.asarray(task.next_state)[xs, actions]  # [X, H]
+    live = ~np.asarray(task.terminal, bool)
+    v = np.zeros(task.num_states)
+    for _ in range(int(max_sweeps)):
+        v_new = np.where(live, (probs * (reward + task.discount * v[nxt])).sum(1), 0.0)
+        if np.abs(v_new - v).max() < tol:
+            return v_new
+        v = v_new
+    return v

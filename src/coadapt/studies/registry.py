@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import importlib
 
+TABLES = {"anticipation": "coadapt.studies.anticipation:table"}  # studies whose cells are nested print their own table
 MEASURES = ("goal1_share", "share", "mean")  # the figure of a cell, by study
 
 STUDIES = {
+    "anticipation": "coadapt.studies.anticipation:anticipation_study",
     "cross-training": "coadapt.studies.cross_training:cross_training_study",
     "mutual-adaptation": "coadapt.studies.mutual_adaptation:mutual_adaptation_study",
     "oscillation": "coadapt.studies.oscillation:oscillation_study",
@@ -26,7 +28,7 @@ def run_study(name: str, participants: int | None = None, seed: int = 0) -> dict
       >>> run_study("no-such-study")
       Traceback (most recent call last):
       ...
-      coadapt.errors.InputError: unknown study 'no-such-study' (expected one of: cross-training, mutual-adaptation, oscillation)
+      coadapt.errors.InputError: unknown study 'no-such-study' (expected one of: anticipation, cross-training, mutual-adaptation, oscillation)
     """
     from coadapt.errors import InputError
 
@@ -48,6 +50,9 @@ def table(name: str, result: dict) -> str:
       x                   study  95% interval      paper
       1                   0.400  [0.300, 0.500]    0.230
     """
+    if name in TABLES:
+        module, function = TABLES[name].split(":")
+        return getattr(importlib.import_module(module), function)(result)
     paper = result.get("paper", {})
     key, block = next(((k, v) for k, v in result.items() if k != "paper" and isinstance(v, dict) and set(paper) <= set(v)),
                       ("", {}))
