@@ -51,6 +51,7 @@ PAPER = {
 
 MODELS = ("chance", "mental-model-mdp", "eps-optimal", "habit", "adaptive", "best-response", "eta-momdp")
 ETA_GRID = (0.0, 0.5, 1.0)
+GRID_RESOLUTION = 6
 EPS = 0.1
 
 
@@ -183,7 +184,9 @@ def _environment(task, key, num, eta_draws, episodes):
                 robot = state_table_robot(best_response(task, hb.action_probs(mean_eta, habits[i], opt)).actions)
             else:
                 m = blend_momdp(task, habits[i], opt, eta_grid=ETA_GRID, prior=prior)
-                robot = belief_robot(m, solve(m, progress=False))
+                # the robot acts on its exact belief by lookahead on the grid's upper values: no
+                # certified lower bound is needed, and a coarse grid over 3 values suffices
+                robot = belief_robot(m, solve(m, resolution=GRID_RESOLUTION, lower_bound=False, progress=False))
             run = rollout(task_arrays(task), robot, person, params, jax.random.fold_in(key_play, i), 1, task.max_steps)
             mask = np.asarray(run.mask[0, 0])
             n_c = int(mask.sum()) if bool(task.terminal[int(run.final_state[0, 0])]) else task.max_steps
