@@ -11,6 +11,7 @@ from coadapt.studies.anticipation import MODELS, anticipation_study, table
 from coadapt.tasks import environments, get_task
 
 
+@pytest.mark.slow
 def test_small_study_has_every_model_and_the_papers_figures():
     r = anticipation_study(participants=2, environments_per_activity=2, training_people=4, episodes=200,
                            activities=("recipe",))
@@ -21,6 +22,8 @@ def test_small_study_has_every_model_and_the_papers_figures():
         assert -400 <= c["time_saving"] < 100 and 0 <= c["conflicts"] <= 100
     assert r["paper"]["recipe"]["adaptive"]["time_saving"] == 32.8
     assert "eta-momdp" in table(r)
+    gain = r["momdp_minus_best_response"]["recipe"]
+    assert gain["n"] == 4 and gain["ci95"][0] <= gain["mean"] <= gain["ci95"][1]
 
 
 @pytest.mark.parametrize("name", ["recipe", "table-setting"])

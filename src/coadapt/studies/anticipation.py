@@ -29,8 +29,9 @@ person.
 **Metrics** (paper Sec. 5.1): % time saving ``(n_h - n_c) / n_h`` with ``n_h`` the
 environment's shortest solo path (`ObjectTables.solo_steps`) and ``n_c`` the steps the team
 took (the session's cap when unfinished); % conflicts: steps where both acted on the same
-object (the robot's action overridden) over all steps. Means over test people, with 95%
-bootstrap intervals (``ci95``) of time saving.
+object (the robot's action overridden) over all steps. Means over test people (each person's
+mean over their sessions), with 95% bootstrap intervals (``ci95``) of time saving; and the
+eta-MOMDP's discounted return minus the mean-eta best response's, paired by person.
 
 Letters: X states, R robot actions, H human actions, P people, E environments.
 """
@@ -57,7 +58,7 @@ EPS = 0.1
 
 def anticipation_study(participants: int = 8, seed: int = 0, *, activities=("recipe", "table-setting"),
                        environments_per_activity: int = 3, training_people: int = 12, episodes: int = 3000,
-                       progress: bool = False) -> dict:
+                       sessions: int = 10, progress: bool = False) -> dict:
     """Run the study (module docstring); returns SPEC 9's JSON object.
 
     Args:
@@ -67,10 +68,14 @@ def anticipation_study(participants: int = 8, seed: int = 0, *, activities=("rec
       environments_per_activity: environments drawn per activity (each is left out once).
       training_people: people per environment whose joint sessions fit the population's eta.
       episodes: Q-learning episodes per learner.
+      sessions: sessions each robot works with each test person (each from the start, the
+        eta-MOMDP's belief reset; the person's figures are their means).
       progress: a line per environment on stderr.
 
     Returns:
-      ``{"tasks": {activity: {model: {"time_saving": %, "ci95": [lo, hi], "conflicts": %, "n": N}}},
+      ``{"tasks": {activity: {model: {"time_saving": %, "ci95": [lo, hi], "conflicts": %, "return": mean
+      discounted return, "n": N}}}, "momdp_minus_best_response": {activity: {"mean", "ci95", "n"}} (the
+      eta-MOMDP's discounted return minus the mean-eta best response's, paired by person),
       "eta_fitted": {...}, "paper": PAPER}``.
     """
     import sys
@@ -80,35 +85,42 @@ def anticipation_study(participants: int = 8, seed: int = 0, *, activities=("rec
     from coadapt.tasks import environments
 
     key = jax.random.PRNGKey(int(seed))
-    tasks_out, fitted = {}, {}
+    tasks_out, fitted, momdp_gain = {}, {}, {}
     for a_i, activity in enumerate(activities):
         envs = environments(activity, int(environments_per_activity), seed=int(seed) + a_i)
         key, key_train = jax.random.split(key)
         train = [_training_people(task, k, int(training_people)) for task, k in
                  zip(envs, jax.random.split(key_train, len(envs)))]
-        rows = {m: {"saving": [], "conflicts": [], "steps": 0} for m in MODELS}
+        rows = {m: {"saving": [], "return": [], "conflicts": [], "steps": 0} for m in MODELS}
         for e, task in enumerate(envs):
             key, key_env = jax.random.split(key)
             eta_draws = np.concatenate([train[j] for j in range(len(envs)) if j != e])
             fitted[task.name] = {"eta_mean": float(eta_draws.mean())}
-            for model, (saving, conflicts, steps) in _environment(task, key_env, int(participants), eta_draws,
-                                                                  int(episodes)).items():
+            for model, (saving, returns, conflicts, steps) in _environment(task, key_env, int(participants), eta_draws,
+                                                                           int(episodes), int(sessions)).items():
                 rows[model]["saving"].extend(saving)
+                rows[model]["return"].extend(returns)
                 rows[model]["conflicts"].append(conflicts)
                 rows[model]["steps"] += steps
             if progress:
                 print(f"anticipation: {activity} environment {e + 1}/{len(envs)} ({task.name}) done", file=sys.stderr)
         tasks_out[activity] = {m: _cell(v, int(seed)) for m, v in rows.items()}
-    return {"tasks": tasks_out, "eta_fitted": fitted, "paper": PAPER}
+        gain = np.asarray(rows["eta-momdp"]["return"]) - np.asarray(rows["best-response"]["return"])
+        momdp_gain[activity] = {"mean": float(gain.mean()), "ci95": _bootstrap(gain, int(seed)), "n": int(gain.size)}
+    return {"tasks": tasks_out, "momdp_minus_best_response": momdp_gain, "eta_fitted": fitted, "paper": PAPER}
+
+
+def _bootstrap(values, seed):
+    from coadapt.studies._stats import bootstrap_mean
+
+    return bootstrap_mean(np.asarray(values, np.float64), seed)
 
 
 def _cell(values, seed):
-    from coadapt.studies._stats import bootstrap_mean
-
     saving = np.asarray(values["saving"], np.float64)
     conflicts = 100.0 * float(np.sum(values["conflicts"])) / max(1, values["steps"])
-    return {"time_saving": float(saving.mean()), "ci95": bootstrap_mean(saving, seed), "conflicts": conflicts,
-            "n": int(saving.size)}
+    return {"time_saving": float(saving.mean()), "ci95": _bootstrap(saving, seed), "conflicts": conflicts,
+            "return": float(np.mean(values["return"])), "n": int(saving.size)}
 
 
 def _training_people(task, key, num):
@@ -130,8 +142,11 @@ def _training_people(task, key, num):
     return post.posterior["eta"].values.reshape(-1)
 
 
-def _environment(task, key, num, eta_draws, episodes):
-    """Every robot's sessions with ``num`` new people in one environment: ``{model: (savings, conflicts, steps)}``."""
+def _environment(task, key, num, eta_draws, episodes, sessions):
+    """Every robot's sessions with ``num`` new people in one environment: ``{model: (savings, returns, conflicts, steps)}``.
+
+    Each robot meets the same people with the same random stream (``fold_in(key_play, i)``), so
+    the robots' results are paired by person."""
     import jax
     import jax.numpy as jnp
 
@@ -167,7 +182,7 @@ def _environment(task, key, num, eta_draws, episodes):
     solo = people.sessions
     out = {}
     for model in MODELS:
-        savings, conflicts, steps = [], 0, 0
+        savings, returns, conflicts, steps = [], [], 0, 0
         for i in range(num):
             params = hb.Params(eta_true[i:i + 1], jnp.asarray(habits[i:i + 1]), jnp.asarray(opt[None]))
             if model == "chance":
@@ -186,15 +201,19 @@ def _environment(task, key, num, eta_draws, episodes):
                 m = blend_momdp(task, habits[i], opt, eta_grid=ETA_GRID, prior=prior)
                 # the robot acts on its exact belief by lookahead on the grid's upper values: no
                 # certified lower bound is needed, and a coarse grid over 3 values suffices
-                robot = belief_robot(m, solve(m, resolution=GRID_RESOLUTION, lower_bound=False, progress=False))
-            run = rollout(task_arrays(task), robot, person, params, jax.random.fold_in(key_play, i), 1, task.max_steps)
-            mask = np.asarray(run.mask[0, 0])
-            n_c = int(mask.sum()) if bool(task.terminal[int(run.final_state[0, 0])]) else task.max_steps
-            savings.append(100.0 * (tables.solo_steps - n_c) / tables.solo_steps)
-            x, a_r, a_h = (np.asarray(v[0, 0])[mask] for v in (run.state, run.robot_action, run.human_action))
+                robot = belief_robot(m, solve(m, resolution=GRID_RESOLUTION, lower_bound=False, progress=False),
+                                     carry_belief=False)
+            run = rollout(task_arrays(task), robot, person, params, jax.random.fold_in(key_play, i), sessions,
+                          task.max_steps)
+            mask = np.asarray(run.mask[0])  # [S, T]
+            done = np.asarray(task.terminal)[np.asarray(run.final_state[0])]
+            n_c = np.where(done, mask.sum(1), task.max_steps)
+            savings.append(float(np.mean(100.0 * (tables.solo_steps - n_c) / tables.solo_steps)))
+            returns.append(float(np.mean(np.asarray(run.discounted_return[0]))))
+            x, a_r, a_h = (np.asarray(v[0])[mask] for v in (run.state, run.robot_action, run.human_action))
             conflicts += int(np.asarray(tables.conflict)[x, a_r, a_h].sum())
             steps += int(mask.sum())
-        out[model] = (savings, conflicts, steps)
+        out[model] = (savings, returns, conflicts, steps)
     return out
 
 
@@ -208,4 +227,7 @@ def table(result: dict) -> str:
             ref = paper.get(model, {}).get("time_saving")
             lines.append(f"  {model:<18} {c['time_saving']:6.1f} [{c['ci95'][0]:6.1f}, {c['ci95'][1]:6.1f}]  "
                          f"{c['conflicts']:5.1f}   {'-' if ref is None else f'{ref:.1f}'}")
+    for activity, g in result.get("momdp_minus_best_response", {}).items():
+        lines.append(f"{activity}: eta-MOMDP minus best response to the mean eta (discounted return, paired): "
+                     f"{g['mean']:+.3f} [{g['ci95'][0]:+.3f}, {g['ci95'][1]:+.3f}], n = {g['n']}")
     return "\n".join(lines)
