@@ -18,3 +18,7 @@ __all__ = [
 from coadapt.inference.sbc_types import TypesTruth, invariant_quantities, simulate_types, types_sbc  # noqa: E402
 
 __all__ += ["TypesTruth", "invariant_quantities", "simulate_types", "types_sbc"]
+
+from coadapt.inference.sbc_habit import habit_sbc  # noqa: E402
+
+__all__ += ["habit_sbc"]

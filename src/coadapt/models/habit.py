@@ -289,7 +289,7 @@ class Study(NamedTuple):
     styles: jax.Array
 
 
-def simulate_study(task, key, eta, *, eps: float = 0.1, solo_sessions: int = 5, joint_sessions: int = 10, robot=None,
+def simulate_study(task, key, eta, *, eps=0.1, solo_sessions: int = 5, joint_sessions: int = 10, robot=None,
                    rationality: str = "eps", beta: float = 1.0, sharpness: float = 3.0) -> Study:
     """Simulate people with known ``eta``: solo sessions by their own style, then joint ones by the blend.
 
@@ -302,7 +302,8 @@ def simulate_study(task, key, eta, *, eps: float = 0.1, solo_sessions: int = 5, 
       task: an object task (`coadapt.tasks.objects`).
       key: PRNG key.
       eta: ``[P]`` each person's probability of following habit.
-      eps, rationality, beta: the optimal model (eps-optimal, or Boltzmann with ``beta``).
+      eps, rationality, beta: the optimal model (eps-optimal, or Boltzmann with ``beta``);
+        ``eps`` is one value for everyone or ``[P]`` values, one per person.
       solo_sessions, joint_sessions: sessions per person.
       robot: the joint sessions' robot.
       sharpness: how strongly the latent styles prefer their favourite actions.
@@ -320,6 +321,9 @@ def simulate_study(task, key, eta, *, eps: float = 0.1, solo_sessions: int = 5, 
 
     eta = jnp.atleast_1d(jnp.asarray(eta, jnp.float32))
     num = int(eta.shape[0])
+    eps = np.asarray(eps, np.float32)
+    if eps.ndim > 1 or (eps.ndim == 1 and eps.shape[0] != num):
+        raise InputError(f"eps of shape {eps.shape}: one value, or one per person ([{num}]) expected")
     key_style, key_solo, key_joint = jax.random.split(key, 3)
     styles = solo_styles(task, key_style, num, sharpness)
     arrays = task_arrays(task)
@@ -333,7 +337,7 @@ def simulate_study(task, key, eta, *, eps: float = 0.1, solo_sessions: int = 5, 
     p_idx, _, _ = np.nonzero(mask)
     np.add.at(counts, (p_idx, np.asarray(solo.state)[mask], np.asarray(solo.human_action)[mask]), 1.0)
     habit = jnp.asarray(habit_probs(counts, human_valid(task)))
-    opt = optimal_probs(optimal(task), rationality, eps=eps, beta=beta)
+    opt = optimal_probs(optimal(task), rationality, eps=jnp.asarray(eps)[:, None] if eps.ndim else float(eps), beta=beta)
     params = Params.create(eta, habit, opt)
     if int(joint_sessions):
         parts.append(rollout(arrays, robot if robot is not None else random_robot(task), person, params, key_joint,
