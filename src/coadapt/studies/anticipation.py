@@ -58,7 +58,7 @@ EPS = 0.1
 
 def anticipation_study(participants: int = 8, seed: int = 0, *, activities=("recipe", "table-setting"),
                        environments_per_activity: int = 3, training_people: int = 12, episodes: int = 3000,
-                       sessions: int = 10, progress: bool = False) -> dict:
+                       sessions: int = 10, progress: bool = True) -> dict:
     """Run the study (module docstring); returns SPEC 9's JSON object.
 
     Args:
