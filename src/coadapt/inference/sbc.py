@@ -78,8 +78,15 @@ def _one_fit(key, data, *, layout, nodes, eps, warmup, draws):
     z0 = transform_fn({k: v.inv for k, v in transforms.items()}, init)
     key_init, key_run = jax.random.split(key)
     z0 = jax.tree_util.tree_map(lambda v: v + 0.1 * jax.random.normal(key_init), z0)
+    return nuts_draws(model, data, z0, key_run, warmup=warmup, draws=draws)
+
+
+def nuts_draws(model, data, z0, key, *, warmup: int, draws: int, max_tree_depth: int = 10):
+    """Traceable NUTS (numpyro's ``hmc`` kernel under ``lax.scan``) on ``model(data)`` from the
+    unconstrained start ``z0``: ``[draws]`` constrained draws of every site. Vmapped over
+    replications by the SBC runners."""
     init_kernel, sample_kernel = hmc(potential_fn=lambda z: potential_energy(model, (data,), {}, z), algo="NUTS")
-    state = init_kernel(z0, num_warmup=warmup, rng_key=key_run)
+    state = init_kernel(z0, num_warmup=warmup, rng_key=key, max_tree_depth=max_tree_depth)
 
     def step(state, _):
         state = sample_kernel(state)

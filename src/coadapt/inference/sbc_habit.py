@@ -42,11 +42,10 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from numpyro.infer.hmc import hmc
-from numpyro.infer.util import constrain_fn, get_transforms, potential_energy, transform_fn
+from numpyro.infer.util import get_transforms, transform_fn
 
 from coadapt.errors import InputError
-from coadapt.inference.sbc import SBCResult, uniformity
+from coadapt.inference.sbc import SBCResult, nuts_draws, uniformity
 from coadapt.models import habit, habit_model as hm
 from coadapt.models.quadrature import beta_params, chunked_draws, quadrature_nodes
 
@@ -148,16 +147,7 @@ def _one_fit(key, rows, *, num_participants, nodes, eps, warmup, draws, max_tree
     key_init, key_run = jax.random.split(key)
     z0 = {k: v + 0.1 * jax.random.normal(jax.random.fold_in(key_init, i))
           for i, (k, v) in enumerate(sorted(z0.items()))}
-    init_kernel, sample_kernel = hmc(potential_fn=lambda z: potential_energy(model, (rows,), {}, z), algo="NUTS")
-    state = init_kernel(z0, num_warmup=warmup, rng_key=key_run, max_tree_depth=max_tree_depth)
-
-    def step(state, _):
-        state = sample_kernel(state)
-        return state, state.z
-
-    state, _ = jax.lax.scan(step, state, None, length=warmup)
-    _, zs = jax.lax.scan(step, state, None, length=draws)
-    return jax.vmap(lambda z: constrain_fn(model, (rows,), {}, z))(zs)
+    return nuts_draws(model, rows, z0, key_run, warmup=warmup, draws=draws, max_tree_depth=max_tree_depth)
 
 
 def _eta_draws(key, rows, mean, conc, theta, *, participant, num_participants, nodes):

@@ -81,9 +81,9 @@ from typing import NamedTuple, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.tree_util import Partial
 
 from coadapt.errors import InputError
+from coadapt.tasks.robots import state_table_robot
 from coadapt.tasks.simulate import RobotPolicy
 
 HUMAN_MODELS = ("habit", "eps-optimal", "adaptive")
@@ -256,18 +256,6 @@ def greedy_robot_actions(q_robot, robot_valid) -> jax.Array:
     return jnp.argmax(q, axis=-1).astype(jnp.int32)
 
 
-def _zero(key):
-    return jnp.zeros((), jnp.int32)
-
-
-def _same(state, *_):
-    return state
-
-
-def _act_by_state(actions, state, x, key):
-    return actions[x]
-
-
 def q_learning_robot(q_robot, robot_valid) -> RobotPolicy:
     """A `coadapt.tasks.RobotPolicy` that acts greedily on one learner's ``q_robot [X, R]`` (stateless).
 
@@ -284,8 +272,7 @@ def q_learning_robot(q_robot, robot_valid) -> RobotPolicy:
         raise InputError(f"q_learning_robot: q_robot [X, R] and robot_valid of the same shape expected, "
                          f"got {list(q_robot.shape)} and {list(np.shape(robot_valid))}")
     actions = greedy_robot_actions(q_robot, robot_valid)
-    return RobotPolicy(init=Partial(_zero), start=Partial(_same), act=Partial(_act_by_state, actions),
-                       update=Partial(_same))
+    return state_table_robot(actions)
 
 
 def _sample(probs, u):

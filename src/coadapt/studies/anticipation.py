@@ -150,6 +150,7 @@ def _environment(task, key, num, eta_draws, episodes, sessions):
     import jax
     import jax.numpy as jnp
 
+    from coadapt.logs import take_participants
     from coadapt.models import habit as hb
     from coadapt.models.mental_model import initial_model, forward_update, solve as solve_mental
     from coadapt.planning import solve
@@ -188,8 +189,6 @@ def _environment(task, key, num, eta_draws, episodes, sessions):
             if model == "chance":
                 robot = random_robot(task)
             elif model == "mental-model-mdp":
-                from coadapt.logs import take_participants
-
                 mm = forward_update(initial_model(d, pre_observation_count=1.0, initial_reward="task"), d,
                                     take_participants(solo, [i]))
                 robot = state_table_robot(np.asarray(solve_mental(mm, d)[1]))
