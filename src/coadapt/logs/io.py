@@ -16,6 +16,7 @@ import numpy as np
 
 from coadapt._atomic import atomic_path
 from coadapt.logs import _formats
+from coadapt.logs.fast import fast_read
 from coadapt.logs.sessions import Sessions
 from coadapt.logs.validate import LogError, Record, cell_text, check, parse_integer, require_task
 
@@ -64,6 +65,9 @@ def read_logs(paths, task) -> Sessions:
       ([[4, 4]], [[1, 0]], ['s1'])
       >>> tmp.cleanup()
     """
+    sessions = fast_read(paths, task)  # valid logs at array speed; None: the exact checker explains
+    if sessions is not None:
+        return sessions
     records, problems = check(paths, task)
     if problems:
         raise LogError(problems)
