@@ -55,6 +55,36 @@ def _sampler_arguments(p) -> None:
     g.add_argument("--target-accept", type=float, default=None, help="NUTS step-size target (default 0.8)")
     g.add_argument("--svi-steps", type=int, default=None, help="SVI optimisation steps (default 3000)")
     g.add_argument("--learning-rate", type=float, default=None, help="SVI peak learning rate (default 0.05)")
+    o = p.add_argument_group("output (planned before sampling; see docs/scale.md)")
+    o.add_argument("--thin", type=_auto_int("--thin"), default="auto",
+                   help="keep every N-th draw of each chain (default auto: all, unless a participant-indexed variable "
+                        "would pass 2e8 values)")
+    o.add_argument("--prior-draws", type=_auto_int("--prior-draws", zero=True), default="auto",
+                   help="draws in the prior group, 0 for none (default auto: 1000, fewer past 20,000 participants)")
+    o.add_argument("--step-log-likelihood", choices=["auto", "yes", "no"], default="auto",
+                   help="store the per-step log-likelihood (default auto: unless it passes 5e7 values)")
+    o.add_argument("--max-memory", type=float, default=None, metavar="GB",
+                   help="refuse a fit whose planned peak memory passes this (default: the memory available now)")
+
+
+def _auto_int(flag, zero=False):
+    def convert(text):
+        if text == "auto":
+            return text
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"cannot read {text!r}: a whole number or auto") from None
+        if value < (0 if zero else 1):
+            raise argparse.ArgumentTypeError(f"{value}: at least {0 if zero else 1}")
+        return value
+
+    convert.__name__ = flag
+    return convert
+
+
+OUTPUT_SPELLING = {"thin": "--thin ", "out": "--out ", "step_log_likelihood": "--step-log-likelihood no",
+                   "prior_draws": "--prior-draws "}
 
 
 def cmd_fit(args) -> int:
@@ -66,6 +96,8 @@ def cmd_fit(args) -> int:
     spec = get_model(args.model)
     if not args.out.endswith(".nc"):
         raise UsageError(f"--out {args.out!r}: the posterior is written as netCDF, use a .nc name")
+    if args.max_memory is not None and not args.max_memory > 0:
+        raise UsageError(f"--max-memory {args.max_memory}: a positive number of GB expected")
     if args.summary and not args.summary.endswith(".json"):
         raise UsageError(f"--summary {args.summary!r}: the summary is written as JSON, use a .json name")
     sampler = dict(chains=args.chains, draws=args.draws, warmup=args.warmup, target_accept_prob=args.target_accept,
@@ -85,14 +117,17 @@ def cmd_fit(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         warnings.simplefilter("always", CriterionWarning)
-        if spec.select is None:
+        output = dict(thin=args.thin, prior_draws=args.prior_draws,
+                      step_log_likelihood={"auto": "auto", "yes": True, "no": False}[args.step_log_likelihood],
+                      memory_limit=None if args.max_memory is None else args.max_memory * 2**30)
+        if spec.select is None:  # written by the fit itself, the participant groups in blocks
             idata = fit(sessions, task, model=spec.name, method=args.method, seed=args.seed, progress=not args.quiet,
-                        **sampler, **options)
+                        out=args.out, spell=OUTPUT_SPELLING, **output, **sampler, **options)
         else:
-            selection = _fit_selected(args, spec, sessions, task, sampler, options)
+            selection = _fit_selected(args, spec, sessions, task, sampler, {**output, **options})
             idata = selection.best
-    with atomic_path(args.out) as tmp:
-        idata.to_netcdf(tmp)
+            with atomic_path(args.out) as tmp:
+                idata.to_netcdf(tmp, compress=False)
     if selection is not None and not args.quiet:
         print(format_selection(selection))
     _report(idata, args, caught, spec)

@@ -77,34 +77,65 @@ def rhat(x) -> np.ndarray:
     return np.maximum(bulk, tail).reshape(shape)
 
 
-def _ess(x):
-    """Geyer's initial monotone sequence estimator, as in arviz's ``_ess``; x ``[V, M, N]``."""
+def _ess(x, lags: int = 16):
+    """Geyer's initial monotone sequence estimator, as in arviz's ``_ess``; x ``[V, M, N]``.
+
+    The autocovariances of the first ``lags`` lags are direct sums (one ``einsum`` per lag,
+    several times faster than the FFT for many parameters); Geyer's sequence of a
+    well-mixed chain ends within them. Elements whose sequence runs past them get the FFT's
+    full autocovariance. Both give arviz's value up to rounding.
+    """
+    v, m_chains, n = x.shape
+    if n < 4 * lags:
+        return _ess_fft(x)
+    centred = x - x.mean(axis=2, keepdims=True)
+    acov = np.stack([np.einsum("vmi,vmi->vm", centred[..., : n - k], centred[..., k:]) for k in range(lags)], axis=-1) / n
+    out, done = _geyer(x, acov, n)
+    if not done.all():
+        out[~done] = _ess_fft(x[~done])
+    return out
+
+
+def _ess_fft(x):
     m_chains, n = x.shape[1:]
     centred = x - x.mean(axis=2, keepdims=True)
     size = next_fast_len(2 * n)
     spec = np.fft.rfft(centred, n=size, axis=2)
     acov = np.fft.irfft(spec * np.conjugate(spec), n=size, axis=2)[:, :, :n] / n  # [V, M, N]
+    return _geyer(x, acov, n)[0]
+
+
+def _geyer(x, acov, n):
+    """ESS from the autocovariances ``acov [V, M, L]`` of the first L lags (L = n: all).
+
+    Returns ``(ess [V], done [V])``: done where the sequence ended within the L lags given
+    (always, for L = n).
+    """
+    m_chains, num_lags = x.shape[1], acov.shape[2]
     mean_var = acov[:, :, 0].mean(axis=1) * n / (n - 1)
     var_plus = mean_var * (n - 1) / n
     if m_chains > 1:
         var_plus = var_plus + np.var(x.mean(axis=2), axis=1, ddof=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rho = 1.0 - (mean_var[:, None] - acov.mean(axis=1)) / var_plus[:, None]  # [V, N]
+        rho = 1.0 - (mean_var[:, None] - acov.mean(axis=1)) / var_plus[:, None]  # [V, L]
     rho[:, 0] = 1.0
     t_last = n - 4 if (n - 4) % 2 == 1 else n - 5  # the last odd t with t < n - 3
     m_max = (t_last + 1) // 2
+    if num_lags < n:  # the pairs the given lags determine
+        m_max = min(m_max, num_lags // 2 - 1)
     pairs = rho[:, 0 : 2 * m_max + 2 : 2] + rho[:, 1 : 2 * m_max + 2 : 2]  # [V, m_max + 1]
     stop = pairs[:, 1:] <= 0.0
-    first = np.where(stop.any(axis=1), stop.argmax(axis=1) + 1, m_max)  # the first non-positive pair
+    found = stop.any(axis=1)
+    first = np.where(found, stop.argmax(axis=1) + 1, m_max)  # the first non-positive pair
     idx = np.arange(pairs.shape[1])[None, :]
     kept = np.where(idx < first[:, None], pairs, np.inf)
     kept = np.minimum.accumulate(kept, axis=1)  # Geyer's monotone sequence
     kept = np.where(idx < first[:, None], kept, 0.0)
-    even_after = np.take_along_axis(rho, (2 * first)[:, None], axis=1)[:, 0]
+    even_after = np.take_along_axis(rho, np.minimum(2 * first, rho.shape[1] - 1)[:, None], axis=1)[:, 0]
     tau = -1.0 + 2.0 * kept.sum(axis=1) + np.where(even_after > 0, even_after, 0.0)
     total = m_chains * n
     tau = np.maximum(tau, 1.0 / np.log10(total))
-    return total / tau
+    return total / tau, (found | (num_lags >= n))
 
 
 def ess_bulk(x) -> np.ndarray:
@@ -200,3 +231,83 @@ def all_diagnostics(x) -> dict:
     out = {"mcse_mean": _mcse_mean(xs), "mcse_sd": _mcse_sd(xs), "ess_bulk": _ess(z), "ess_tail": _ess_tail(xs),
            "r_hat": np.maximum(_rhat_basic(z), _rhat_basic(_z_scale(_split(folded))))}
     return {k: v.reshape(shape) for k, v in out.items()}
+
+
+def _ranks_z(flat, order):
+    """Normal scores of ``flat [V, n]`` given its sort ``order``, and the sorted values.
+
+    Without ties the scores are a table of ``n`` values scattered by the inverse
+    permutation; rows with ties get average ranks from the sorted values (as `_average_rank`).
+    """
+    v, n = flat.shape
+    s = np.take_along_axis(flat, order, axis=1)
+    new = np.ones(s.shape, bool)
+    new[:, 1:] = s[:, 1:] != s[:, :-1]
+    scores = np.broadcast_to(ndtri((np.arange(1.0, n + 1.0) - 0.375) / (n + 0.25)), (v, n))
+    tied = ~new.all(axis=1)
+    if tied.any():
+        scores = np.array(scores)
+        i = np.broadcast_to(np.arange(n), (int(tied.sum()), n))
+        nt = new[tied]
+        end = np.ones(nt.shape, bool)
+        end[:, :-1] = nt[:, 1:]
+        first = np.maximum.accumulate(np.where(nt, i, 0), axis=1)
+        last = np.minimum.accumulate(np.where(end, i, n - 1)[:, ::-1], axis=1)[:, ::-1]
+        scores[tied] = ndtri(((first + last) / 2.0 + 1.0 - 0.375) / (n + 0.25))
+    z = np.empty(v * n)
+    z[(order + (np.arange(v) * n)[:, None]).reshape(-1)] = scores.reshape(-1)  # the inverse permutation
+    return z.reshape(v, n), s
+
+
+def summary_diagnostics(x, hdi_prob: float = 0.94) -> dict:
+    """`all_diagnostics` and `hdi` of ``[chain, draw, ...]`` draws in two sorts per element.
+
+    The same values (tests compare them), computed faster for many parameters: with an even
+    number of draws the split chains hold every draw, so one sort gives the ranks (normal
+    scores looked up in a table unless there are ties), the median, the tail quantiles and
+    the HDI; the folded draws take the second sort. Returns ``all_diagnostics``'s keys plus ``hdi`` ``[..., 2]``.
+
+    Example:
+      >>> import numpy as np
+      >>> x = np.random.default_rng(0).normal(size=(4, 500, 3))
+      >>> d = summary_diagnostics(x)
+      >>> bool(np.allclose(d["ess_bulk"], all_diagnostics(x)["ess_bulk"])), d["hdi"].shape
+      (True, (3, 2))
+    """
+    xs, shape = _to_vmn(x)
+    v, m, n = xs.shape
+    if n % 2 or n < 8:
+        return {**all_diagnostics(x), "hdi": hdi(x, hdi_prob)}
+    flat = xs.reshape(v, m * n)
+    order = np.argsort(flat, axis=1)
+    z, s = _ranks_z(flat, order)
+    total = m * n
+    median = 0.5 * (s[:, (total - 1) // 2] + s[:, total // 2])
+    keep = int(np.floor(hdi_prob * total))
+    width = s[:, keep:] - s[:, : total - keep]
+    start = np.argmin(width, axis=1)
+    rows = np.arange(v)
+    interval = np.stack([s[rows, start], s[rows, start + keep]], axis=-1)
+    pos = np.array([0.05, 0.95]) * (total - 1)  # np.quantile's linear interpolation
+    lo, frac = np.floor(pos).astype(int), pos - np.floor(pos)
+    hi = np.minimum(lo + 1, total - 1)
+    levels = s[:, lo] * (1 - frac) + s[:, hi] * frac  # [V, 2]
+    folded = np.abs(flat - median[:, None])
+    zf, _ = _ranks_z(folded, np.argsort(folded, axis=1))
+    zs, zfs = _split(z.reshape(v, m, n)), _split(zf.reshape(v, m, n))
+    sq = (xs - flat.mean(axis=1)[:, None, None]) ** 2
+    ind_lo = (xs <= levels[:, 0, None, None]).astype(np.float64)
+    ind_hi = (xs <= levels[:, 1, None, None]).astype(np.float64)
+    ess_z, ess_x, ess_sq, ess_lo, ess_hi = (_ess(zs), _ess(_split(xs)), _ess(_split(sq)), _ess(_split(ind_lo)),
+                                            _ess(_split(ind_hi)))
+    sd = flat.std(axis=1, ddof=1)
+    evar = sq.reshape(v, -1).mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mcse_mean = sd / np.sqrt(ess_x)
+        varvar = ((sq.reshape(v, -1) ** 2).mean(axis=1) - evar**2) / ess_sq
+        mcse_sd = np.sqrt(varvar / evar / 4)
+    out = {"mcse_mean": mcse_mean, "mcse_sd": mcse_sd, "ess_bulk": ess_z, "ess_tail": np.minimum(ess_lo, ess_hi),
+           "r_hat": np.maximum(_rhat_basic(zs), _rhat_basic(zfs))}
+    out = {k: val.reshape(shape) for k, val in out.items()}
+    out["hdi"] = interval.reshape(shape + (2,))
+    return out

@@ -11,13 +11,18 @@ exactly: its draws come from the ``complete`` hook alone (method ``"exact"``).
 
 from __future__ import annotations
 
+import sys
 import warnings
 
+import arviz as az
 import jax
 import numpy as np
 
+from coadapt._atomic import atomic_path
+
 from coadapt.errors import ConvergenceWarning, InputError
 from coadapt.inference import idata as idata_mod
+from coadapt.inference import output
 from coadapt.inference.runners import Draws, latent_site_names, run_nuts, run_svi
 from coadapt.pytrees import join_static, split_static
 from coadapt.inference.summary import convergence, summary
@@ -26,7 +31,6 @@ from coadapt.models.registry import get_model
 METHODS = ("nuts", "svi")
 MCMC_ONLY = ("chains", "warmup", "target_accept_prob")
 SVI_ONLY = ("svi_steps", "learning_rate")
-STEP_LOG_LIKELIHOOD_LIMIT = 5e7  # values; "auto" skips the per-step group above this
 DEFAULTS = {"chains": 4, "warmup": 1000, "target_accept_prob": 0.8, "svi_steps": 3000, "learning_rate": 0.05}
 
 
@@ -75,7 +79,8 @@ def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, targ
 
 def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None, draws=None, warmup=None,
         target_accept_prob=None, svi_steps=None, learning_rate=None, seed: int = 0, progress: bool = True,
-        step_log_likelihood="auto", prior_draws: int = 1000, **options):
+        step_log_likelihood="auto", prior_draws="auto", thin="auto", out=None, memory_limit=None, spell=None,
+        **options):
     """Fit the human model registered as ``model`` to ``sessions`` of ``task``.
 
     Args:
@@ -86,10 +91,21 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         svi_steps, learning_rate: see `settings` (MCMC-only and SVI-only options are refused
         for the other method).
       seed: the one seed every random step derives from.
-      progress: one progress bar (plain lines when stderr is not a terminal).
+      progress: one progress bar (plain lines when stderr is not a terminal), and the
+        output plan (`coadapt.inference.output.format_plan`) before sampling.
       step_log_likelihood: also store the per-step log-likelihood (``True``, ``False``, or
         ``"auto"``: unless it would exceed 5e7 values).
-      prior_draws: draws in the ``prior`` group (0: none).
+      prior_draws: draws in the ``prior`` group (0: none; ``"auto"``: 1000, fewer past
+        20,000 participants).
+      thin: keep every ``thin``-th draw of each chain (``"auto"``: all, unless a
+        participant-indexed variable would pass 2e8 values; see `coadapt.inference.output`).
+      out: a ``.nc`` path: write the InferenceData there (atomically), the participant groups
+        a block of draws at a time so that memory does not grow with them, and return it
+        opened lazily from the file.
+      memory_limit: bytes the fit may use (default: the memory available now); a fit whose
+        planned output cannot fit is refused before sampling (`output.OutputTooLarge`).
+      spell: the caller's spelling of the output options in that refusal (the command line's
+        ``--thin``).
       **options: the model's options (`HumanModel.options`; BAM: ``k``, ``alpha_prior``,
         ``alpha_grid``, ``eps``, ``collapse``, ``num_nodes``, ``preferred_mode``).
 
@@ -101,8 +117,9 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
 
     Raises:
       TypeError: an option the model does not have (the message lists its options).
-      coadapt.errors.InputError: a bad option value, or logs the model cannot explain
-        (e.g. an action of probability zero under every parameter value, naming session and step).
+      coadapt.errors.InputError: a bad option value, an output too large for the memory, or
+        logs the model cannot explain (e.g. an action of probability zero under every
+        parameter value, naming session and step).
 
     Example:
       >>> import jax
@@ -119,9 +136,17 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     spec = get_model(model)
     run = settings(method, chains=chains, draws=draws, warmup=warmup, target_accept_prob=target_accept_prob,
                    svi_steps=svi_steps, learning_rate=learning_rate)
-    if step_log_likelihood not in (True, False, "auto"):
-        raise InputError(f"step_log_likelihood={step_log_likelihood!r}: expected True, False or 'auto'")
     opts = spec.resolve(options)
+    if out is not None and not str(out).endswith(".nc"):
+        raise InputError(f"out={str(out)!r}: the posterior is written as netCDF, use a .nc name")
+    plan = output.plan_output(
+        participants=sessions.num_participants, steps=int(np.asarray(sessions.mask).sum()),
+        chains=run.get("chains", 1), draws=run["draws"], participant_variables=_participant_variables(spec, opts),
+        thin=thin, prior_draws=prior_draws, step_log_likelihood=step_log_likelihood,
+        has_step_log_likelihood=spec.step_log_likelihood is not None, streamed=out is not None, memory_limit=memory_limit)
+    output.check_plan(plan, spell)
+    if progress:
+        print(output.format_plan(plan), file=sys.stderr, flush=True)
     data = spec.features(sessions, task, **opts)
     if spec.check is not None:
         spec.check(data, sessions, **opts)
@@ -131,27 +156,15 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     chains_, per_chain = next(iter(draws_.stats.values())).shape[:2] if draws_.stats else (1, run["draws"])
     if draws_.method == "exact":
         chains_, per_chain = run.get("chains", 1), run["draws"]
-    num = chains_ * per_chain
-    flat = {name: jax.numpy.asarray(v.reshape((num,) + v.shape[2:])) for name, v in draws_.samples.items()}
-    if spec.complete is not None:
-        flat = spec.complete(key_complete, data, flat, num, **opts)
-    shape = (chains_, per_chain)
-    posterior = {name: np.asarray(v).reshape(shape + np.shape(v)[1:]) for name, v in flat.items()}
-    for name, v in posterior.items():
-        if not np.isfinite(v).all():
-            raise RuntimeError(f"internal error: non-finite draws of {name!r}; please report with the seed and data")
-
-    ll = np.asarray(spec.log_likelihood(data, flat, **opts)).reshape(shape + (-1,))
-    if not np.isfinite(ll).all():
-        raise RuntimeError("internal error: a non-finite participant log-likelihood; please report with the seed and data")
-    steps_ll = None
-    if spec.step_log_likelihood is not None and step_log_likelihood is not False:
-        num_steps = int(np.asarray(sessions.mask).sum())
-        if step_log_likelihood is True or num * num_steps <= STEP_LOG_LIKELIHOOD_LIMIT:
-            steps_ll = np.asarray(spec.step_log_likelihood(data, flat, **opts)).reshape(shape + (-1,))
-
-    prior = _prior(spec, data, opts, key_prior, prior_draws, set(posterior)) if prior_draws else None
+    step = plan.thin
+    kept = -(-per_chain // step)
+    samples = {k: v[:, ::step] for k, v in draws_.samples.items()}
+    stats = {k: v.reshape((chains_, per_chain))[:, ::step] for k, v in draws_.stats.items()}
+    num = chains_ * kept
+    flat = {name: jax.numpy.asarray(v.reshape((num,) + v.shape[2:])) for name, v in samples.items()}
     described = spec.describe(data, sessions, task, **opts) if spec.describe is not None else {}
+    dims = described.get("dims") or {}
+    big = lambda name: name in spec.participant_sites or "participant" in dims.get(name, ())  # noqa: E731
     attrs = {"model": spec.name, "method": draws_.method, "seed": int(seed),
              "draws_meaning": {"nuts": "MCMC draws per chain", "svi": "independent draws from the fitted guide",
                                "exact": "independent draws from the exact posterior"}[draws_.method],
@@ -160,18 +173,160 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         attrs.update(warmup=int(run["warmup"]), target_accept_prob=float(run["target_accept_prob"]))
     if draws_.method == "svi":
         attrs.update(svi_steps=int(run["svi_steps"]), learning_rate=float(run["learning_rate"]))
-    idata = idata_mod.build(
-        posterior, participant_ids=sessions.participant_ids, participant_sites=spec.participant_sites, prior=prior,
-        obs_name=spec.observation,
-        sample_stats={k: v.reshape(shape) for k, v in draws_.stats.items()}, log_likelihood=ll,
-        log_likelihood_steps=steps_ll, observed=described.get("observed"), constant=described.get("constant"),
-        coords=described.get("coords"), dims=described.get("dims"), losses=draws_.losses, attrs=attrs,
-    )
-    report = convergence(idata, summary(idata) if draws_.method == "nuts" else None)
-    idata_mod.set_attrs(idata, converged=report["converged"])
+    if step > 1:
+        attrs.update(thin=int(step), draws_sampled=int(per_chain))
+    prior = _prior(spec, data, opts, key_prior, plan.prior_draws, None) if plan.prior_draws else None
+    shape = (chains_, kept)
+    parts = dict(spec=spec, data=data, opts=opts, flat=flat, num=num, kept=kept, key=key_complete, block=plan.block,
+                 steps=plan.step_log_likelihood, big=big)
+    if out is None:
+        store = _MemoryStore(shape)
+        _participant_groups(store=store, **parts)
+        prior = {k: v for k, v in (prior or {}).items() if k in store.arrays} or None
+        idata = idata_mod.build(
+            store.arrays, participant_ids=sessions.participant_ids, participant_sites=spec.participant_sites, prior=prior,
+            obs_name=spec.observation, sample_stats=stats, log_likelihood=store.ll, log_likelihood_steps=store.steps_ll,
+            observed=described.get("observed"), constant=described.get("constant"), coords=described.get("coords"),
+            dims=described.get("dims"), losses=draws_.losses, attrs=attrs)
+        return _checked(idata, spec, draws_.method)
+    with atomic_path(out) as tmp:
+        writer = output.NetcdfWriter(tmp)
+        store = _FileStore(writer, shape, sessions.participant_ids, described, spec, attrs)
+        _participant_groups(store=store, **parts)
+        store.finish(prior, stats, draws_.losses)
+        lazy = az.from_netcdf(tmp)
+        report = _report(lazy, spec, draws_.method)
+        _close(lazy)
+        writer.set_attrs(idata_mod.clean_attrs({"converged": report["converged"]}))
+        writer.close_file()
+    return az.from_netcdf(out)
+
+
+def _participant_variables(spec, opts) -> int:
+    return int(spec.participant_values(opts)) if spec.participant_values is not None else max(1, len(spec.participant_sites))
+
+
+def _participant_groups(*, store, spec, data, opts, flat, num, kept, key, block, steps, big):
+    """The model's ``complete`` and log-likelihood hooks a block of draws at a time, each block stored at once."""
+    ranges = output.blocks(num, block)
+    for b, (i0, i1) in enumerate(ranges):
+        part = {k: v[i0:i1] for k, v in flat.items()}
+        block_key = key if len(ranges) == 1 else jax.random.fold_in(key, b)
+        if spec.complete is not None:
+            part = spec.complete(block_key, data, part, i1 - i0, **opts)
+        for name, v in part.items():
+            if not np.isfinite(np.asarray(v)).all():
+                raise RuntimeError(f"internal error: non-finite draws of {name!r}; please report with the seed and data")
+        ll = np.asarray(spec.log_likelihood(data, part, **opts))
+        if not np.isfinite(ll).all():
+            raise RuntimeError("internal error: a non-finite participant log-likelihood; please report with the seed and data")
+        steps_ll = np.asarray(spec.step_log_likelihood(data, part, **opts)) if steps else None
+        store.put(i0, {k: np.asarray(v) for k, v in part.items()}, ll, steps_ll, big, kept)
+
+
+class _MemoryStore:
+    """Blocks into NumPy arrays ``[C, D, ...]`` (participant-indexed ones as float32)."""
+
+    def __init__(self, shape):
+        self.shape, self.arrays, self.ll, self.steps_ll = shape, {}, None, None
+
+    def _target(self, current, values, dtype=None):
+        if current is None:
+            current = np.empty(self.shape + values.shape[1:], dtype or values.dtype)
+        return current
+
+    def put(self, start, part, ll, steps_ll, big, kept):
+        for name, v in part.items():
+            self.arrays[name] = self._target(self.arrays.get(name), v, np.float32 if big(name) else None)
+            output.write_rows(self.arrays[name], start, v, kept)
+        self.ll = self._target(self.ll, ll, np.float32)
+        output.write_rows(self.ll, start, ll, kept)
+        if steps_ll is not None:
+            self.steps_ll = self._target(self.steps_ll, steps_ll, np.float32)
+            output.write_rows(self.steps_ll, start, steps_ll, kept)
+
+
+class _FileStore(_MemoryStore):
+    """Participant-indexed blocks straight into the netCDF file; the rest in memory until `finish`."""
+
+    def __init__(self, writer, shape, participant_ids, described, spec, attrs):
+        super().__init__(shape)
+        self.writer, self.spec, self.described = writer, spec, described
+        self.attrs = idata_mod.clean_attrs(attrs)
+        self.coords = {"chain": np.arange(shape[0]), "draw": np.arange(shape[1]),
+                       "participant": np.asarray(participant_ids).astype(str), **(described.get("coords") or {})}
+        self.dims = dict(described.get("dims") or {})
+        self.files = {}
+        self._skeletons = set()
+
+    def _skeleton(self, group, extra_dims=()):
+        if group in self._skeletons:
+            return
+        import xarray as xr
+
+        names = ("chain", "draw", "participant") + tuple(d for d in extra_dims if d in self.coords)
+        self.writer.dataset(group, xr.Dataset(coords={d: self.coords[d] for d in dict.fromkeys(names)}, attrs=self.attrs))
+        self._skeletons.add(group)
+
+    def _file_var(self, group, name, dims, values):
+        if (group, name) not in self.files:
+            self._skeleton(group, dims)
+            self.writer.variable(group, name, ("chain", "draw") + tuple(dims), self.shape + values.shape[1:])
+            self.files[(group, name)] = dims
+        return self.writer.lookup(group, name)  # a fresh handle: writing a skeleton reopens the file
+
+    def put(self, start, part, ll, steps_ll, big, kept):
+        for name, v in part.items():
+            if big(name):
+                dims = ["participant"] if name in self.spec.participant_sites else self.dims[name]
+                output.write_rows(self._file_var("posterior", name, dims, v), start, v.astype(np.float32), kept)
+            else:
+                self.arrays[name] = self._target(self.arrays.get(name), v)
+                output.write_rows(self.arrays[name], start, v, kept)
+        obs = self.spec.observation
+        output.write_rows(self._file_var("log_likelihood", obs, ["participant"], ll), start, ll.astype(np.float32), kept)
+        if steps_ll is not None:
+            self.coords.setdefault("step", np.arange(steps_ll.shape[1]))
+            output.write_rows(self._file_var("log_likelihood_steps", obs, ["step"], steps_ll), start,
+                              steps_ll.astype(np.float32), kept)
+
+    def finish(self, prior, stats, losses):
+        """The population variables, then the small groups, through the same builder as in memory."""
+        writer = self.writer
+        big_names = {name for (group, name) in self.files if group == "posterior"}
+        for name, v in self.arrays.items():
+            dims = ["participant"] if name in self.spec.participant_sites else self.dims.get(name, [])
+            dims = list(dims) or [f"{name}_dim_{i}" for i in range(v.ndim - 2)]
+            var = writer.variable("posterior", name, ("chain", "draw") + tuple(dims), v.shape, v.dtype)
+            var[...] = v
+        names = set(self.arrays) | big_names
+        prior = {k: v for k, v in (prior or {}).items() if k in names} or None
+        small = idata_mod.build(
+            {}, participant_ids=self.coords["participant"], participant_sites=self.spec.participant_sites, prior=prior,
+            obs_name=self.spec.observation, sample_stats=stats, observed=self.described.get("observed"),
+            constant=self.described.get("constant"), coords=self.described.get("coords"), dims=self.described.get("dims"),
+            losses=losses, attrs=self.attrs)
+        for group in small.groups():
+            writer.dataset(group, small[group])
+        writer.close_file()
+
+
+def _close(idata) -> None:
+    for group in idata.groups():
+        idata[group].close()
+
+
+def _report(idata, spec, method):
+    report = convergence(idata, summary(idata) if method == "nuts" else None)
     if not report["converged"]:
-        warnings.warn(f"fit diagnostics: {spec.name} by {draws_.method} did not converge: " + "; ".join(report["problems"]),
-                      ConvergenceWarning, stacklevel=2)
+        warnings.warn(f"fit diagnostics: {spec.name} by {method} did not converge: " + "; ".join(report["problems"]),
+                      ConvergenceWarning, stacklevel=3)
+    return report
+
+
+def _checked(idata, spec, method):
+    report = _report(idata, spec, method)
+    idata_mod.set_attrs(idata, converged=report["converged"])
     return idata
 
 
@@ -195,11 +350,11 @@ def _sample(spec, data, opts, run, key, progress):
                    init_params=None if init is None else {k: v[0] for k, v in init.items()})
 
 
-def _prior(spec, data, opts, key, num, names):
+def _prior(spec, data, opts, key, num, names=None):
     if spec.prior is not None:
         draws = spec.prior(key, data, num, **opts)
     else:
         from numpyro.infer import Predictive
 
         draws = Predictive(spec.numpyro_model, num_samples=num)(key, data, **spec.model_options(opts))
-    return {name: np.asarray(v)[None] for name, v in draws.items() if name in names}
+    return {name: np.asarray(v)[None] for name, v in draws.items() if names is None or name in names}

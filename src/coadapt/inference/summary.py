@@ -8,6 +8,7 @@ Python: ~30 s for 10,000 participants' alphas).
 
 from __future__ import annotations
 
+import os
 import weakref
 
 import numpy as np
@@ -19,22 +20,32 @@ RHAT_MAX = 1.01
 ESS_MIN = 400
 
 
-def _rows(idata, var_names=None):
-    """``(row labels, [chain, draw, R] draws)`` of every posterior element."""
+CHUNK_VALUES = 2**22  # draws x elements summarised at once (memory about 100 bytes per value)
+
+
+def _chunks(idata, var_names=None):
+    """``(row labels, [chain, draw, R] float64 draws)`` of the posterior, a bounded chunk at a time.
+
+    A variable with extra dims is cut along its first one, each piece read on its own (only
+    that piece is loaded from a file-backed posterior).
+    """
     post = idata.posterior
-    labels, blocks = [], []
+    draws = int(post.sizes["chain"] * post.sizes["draw"])
     for name in var_names or list(post.data_vars):
         var = post[name]
-        x = np.asarray(var.values, np.float64)
         extra = var.dims[2:]
         if not extra:
-            labels.append(name)
-            blocks.append(x.reshape(x.shape[:2] + (1,)))
+            yield [name], np.asarray(var.values, np.float64).reshape(var.shape[:2] + (1,))
             continue
-        grids = np.meshgrid(*[np.asarray(var[d].values).astype(str) for d in extra], indexing="ij")
-        labels += [f"{name}[{','.join(parts)}]" for parts in zip(*[g.ravel() for g in grids])]
-        blocks.append(x.reshape(x.shape[:2] + (-1,)))
-    return labels, np.concatenate(blocks, axis=-1) if blocks else np.zeros(post["chain"].shape + (0,))
+        inner = int(np.prod([var.sizes[d] for d in extra[1:]], dtype=np.int64))
+        step = max(1, CHUNK_VALUES // max(draws * inner, 1))
+        labels = [np.asarray(var[d].values).astype(str) for d in extra]
+        for start in range(0, var.sizes[extra[0]], step):
+            piece = var.isel({extra[0]: slice(start, start + step)})
+            grids = np.meshgrid(labels[0][start:start + step], *labels[1:], indexing="ij")
+            names = [f"{name}[{','.join(parts)}]" for parts in zip(*[g.ravel() for g in grids])]
+            x = np.asarray(piece.values, np.float64)
+            yield names, x.reshape(x.shape[:2] + (-1,))
 
 
 def is_mcmc(idata) -> bool:
@@ -75,20 +86,37 @@ def summary(idata, *, var_names=None, hdi_prob: float = 0.94) -> pd.DataFrame:
 
 
 def _summary(idata, var_names, hdi_prob):
-    labels, x = _rows(idata, var_names)
+    from concurrent.futures import ThreadPoolExecutor
+
+    mcmc = is_mcmc(idata)
     lo, hi = f"hdi_{100 * (1 - hdi_prob) / 2:g}%", f"hdi_{100 * (1 + hdi_prob) / 2:g}%"
-    flat = x.reshape(-1, x.shape[-1])
-    interval = dg.hdi(x, hdi_prob)
-    table = {"mean": flat.mean(0), "sd": flat.std(0, ddof=1), lo: interval[:, 0], hi: interval[:, 1]}
-    if is_mcmc(idata):
+
+    def one(part):
+        labels, x = part
+        flat = x.reshape(-1, x.shape[-1])
+        table = {"mean": flat.mean(0), "sd": flat.std(0, ddof=1)}
+        if not mcmc:
+            interval = dg.hdi(x, hdi_prob)
+            table.update({lo: interval[:, 0], hi: interval[:, 1]})
+            return labels, table
+        d = dg.summary_diagnostics(x, hdi_prob)
+        table.update({lo: d["hdi"][:, 0], hi: d["hdi"][:, 1]})
         const = np.ptp(flat, axis=0) == 0  # fixed values: perfectly mixed, not NaN
-        d = dg.all_diagnostics(x)
         table["mcse_mean"] = np.where(const, 0.0, d["mcse_mean"])
         table["mcse_sd"] = np.where(const, 0.0, d["mcse_sd"])
         table["ess_bulk"] = np.where(const, flat.shape[0], d["ess_bulk"])
         table["ess_tail"] = np.where(const, flat.shape[0], d["ess_tail"])
         table["r_hat"] = np.where(const, 1.0, d["r_hat"]) if x.shape[0] > 1 else np.full(len(labels), np.nan)
-    return pd.DataFrame(table, index=labels)
+        return labels, table
+
+    # numpy's sorts, sums and FFTs release the GIL: chunks run on every core, a bounded number at once
+    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
+        parts = list(pool.map(one, _chunks(idata, var_names)))
+    if not parts:
+        columns = ["mean", "sd", lo, hi] + (["mcse_mean", "mcse_sd", "ess_bulk", "ess_tail", "r_hat"] if mcmc else [])
+        return pd.DataFrame({c: [] for c in columns})
+    labels = [n for names, _ in parts for n in names]
+    return pd.DataFrame({c: np.concatenate([t[c] for _, t in parts]) for c in parts[0][1]}, index=labels)
 
 
 def convergence(idata, table: pd.DataFrame | None = None, *, rhat_max: float = RHAT_MAX, ess_min: float = ESS_MIN) -> dict:

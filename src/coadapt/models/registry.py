@@ -96,6 +96,9 @@ class HumanModel(NamedTuple):
         (default: `coadapt.inference.summary_json`).
       headline: the posterior variables the printed summary shows (default: all; the
         convergence checks always cover all).
+      participant_values: optional ``options -> int``: participant-indexed posterior values
+        per participant and draw, for the fit's output plan (default: one per
+        participant site).
     """
 
     name: str
@@ -117,6 +120,7 @@ class HumanModel(NamedTuple):
     select: tuple | None = None
     summarize: Callable[..., Any] | None = None
     headline: tuple = ()
+    participant_values: Callable[[dict], int] | None = None
 
     def option(self, name: str) -> Option:
         for opt in self.options:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import numpy as np
 
 from coadapt.models import types_em, types_mixture as mixture
@@ -105,8 +104,9 @@ def complete(key, data: TypesData, draws: dict, num_draws: int, *, num_types=2, 
     """Cut the draws to the active types, undo label switching against hard EM, add ``type_probs [D, P, K]``."""
     counts = data.counts
     draws = mixture.active_draws(draws, int(num_types))
-    seed = int(jax.random.randint(key, (), 0, 2**31 - 1))
-    em = types_em.hard_em(counts, int(num_types), seed=seed)
+    # a fixed seed: the fit pipeline calls this once per block of draws, and every block must
+    # be relabelled against the same reference
+    em = types_em.hard_em(counts, int(num_types), seed=0)
     reference = {"weights": em.weights, "start": em.start, "transition": em.transition}
     out = mixture.relabel(draws, reference, counts=counts)
     out["type_probs"] = mixture.type_probabilities(counts, out)
@@ -157,6 +157,7 @@ TYPES = HumanModel(
     numpyro_model=model,
     log_likelihood=log_likelihood,
     participant_sites=(),
+    participant_values=lambda opts: int(opts.get("num_types", 2)),
     options=OPTIONS,
     complete=complete,
     prior=prior,
