@@ -53,11 +53,15 @@ def _reason(error: OSError) -> str:
 
 
 def _check_solve_opts(args) -> None:
-    """Refuse a ``--grid-resolution`` or ``--episodes`` below 1."""
+    """Refuse a ``--grid-resolution`` or ``--episodes`` below 1, a ``--time-limit`` or ``--target-gap`` not above 0."""
     if args.grid_resolution is not None and args.grid_resolution < 1:
         raise UsageError(f"--grid-resolution {args.grid_resolution}: must be at least 1")
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: must be at least 1")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise UsageError(f"--time-limit {args.time_limit:g}: must be above 0 seconds")
+    if args.target_gap is not None and not args.target_gap > 0:
+        raise UsageError(f"--target-gap {args.target_gap:g}: must be above 0")
 
 
 def _check_out(path: str, suffix: str, why: str) -> None:
@@ -250,12 +254,13 @@ def _policy_value(momdp, solution, args) -> dict:
     """The returned policy's value: exact on the lattice, by simulation on the grid."""
     import jax
 
-    from coadapt.planning import evaluate_exact, evaluate_policy, solution_policy
+    from coadapt.planning import alpha_policy, evaluate_exact, evaluate_policy, solution_policy
 
     if solution.method == "lattice":
         value = evaluate_exact(momdp, solution)
     else:
-        value = evaluate_policy(momdp, solution_policy(solution, momdp), jax.random.PRNGKey(args.seed), args.episodes)
+        policy = alpha_policy(solution, momdp) if solution.method == "point" else solution_policy(solution, momdp)
+        value = evaluate_policy(momdp, policy, jax.random.PRNGKey(args.seed), args.episodes)
     report = {"mean": float(value.mean), "ci95": [float(value.ci95[0]), float(value.ci95[1])], "exact": value.episodes == 0}
     if value.episodes:
         report["episodes"] = int(value.episodes)
@@ -268,7 +273,12 @@ def _solve_report(momdp, args) -> tuple:
 
     resolution = args.grid_resolution or _auto_resolution(momdp.num_hidden)
     start = time.perf_counter()
-    solution = solve(momdp, resolution=resolution, progress=not args.quiet)
+    extra = {} if args.target_gap is None else {"gap_tol": args.target_gap}
+    try:
+        solution = solve(momdp, resolution=resolution, progress=not args.quiet, method=args.method,
+                         time_limit=args.time_limit, **extra)
+    except ValueError as e:  # a method that cannot fit, or no lattice: refused before any work
+        raise UsageError(str(e)) from None
     seconds = time.perf_counter() - start
     lower = float(solution.lower_bound)
     return solution, {
@@ -276,7 +286,7 @@ def _solve_report(momdp, args) -> tuple:
         "upper_bound": float(solution.upper_bound),
         **({} if math.isnan(lower) else {"lower_bound": lower}),  # V* >= this
         "policy_value": _policy_value(momdp, solution, args),
-        "grid_points": int(solution.upper.shape[-1]),  # belief nodes per observed state
+        "grid_points": int(solution.upper.shape[-1]),  # belief nodes per observed state (point: upper-point slots)
         "sweeps": int(solution.sweeps),
         "residual": float(solution.residual),
         "seconds": float(seconds),
@@ -367,6 +377,14 @@ def _solve_options() -> argparse.ArgumentParser:
                       help="resolution M (>= 1) of the Freudenthal belief grid, for models without a count "
                            "lattice (default: the finest with at most 1001 points)")
     opts.add_argument("--json", action="store_true", help="print one JSON object (SPEC section 5) instead of text")
+    opts.add_argument("--method", choices=("auto", "lattice", "grid", "point"), default="auto",
+                      help="the solver: the count lattice, the Freudenthal grid, point-based value iteration, or "
+                           "auto (lattice if there is one, grid if a grid of resolution >= 4 fits, else point)")
+    opts.add_argument("--time-limit", type=float, default=None, metavar="S",
+                      help="seconds the point-based solver may run before returning its bounds (default: 60)")
+    opts.add_argument("--target-gap", type=float, default=None, metavar="G",
+                      help="stop when (upper - lower) / |lower| at the initial belief is below G "
+                           "(lattice and point; default: 5e-4)")
     opts.add_argument("--episodes", type=int, default=16384, metavar="N",
                       help="episodes (>= 1) simulated to evaluate a grid policy; a lattice policy is evaluated "
                            "exactly (default: %(default)s)")

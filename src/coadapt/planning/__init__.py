@@ -8,6 +8,9 @@ Typical use::
     m = bam_momdp(table_carrying(), k=3)
     sol = solve(m)                    # certified bounds: sol.lower_bound <= V* <= sol.upper_bound
     policy = solution_policy(sol, m)  # acts on exact beliefs
+
+Large beliefs (RockSample, Tag, files with dozens of hidden states) go to point-based value
+iteration (``solve(m, method="point", time_limit=60)``, `alpha_policy` for its policy).
 """
 
 from coadapt.planning.baselines import bam_baselines, fixed_actions, follow_actions
@@ -30,7 +33,9 @@ from coadapt.planning.policy import (
     solution_policy,
 )
 from coadapt.planning.prior import prior_from_posterior
-from coadapt.planning.solve import BeliefGrid, Solution, belief_grid, default_cap, solve
+from coadapt.planning.solve import BeliefGrid, Solution, belief_grid, default_cap, grid_estimate, solve
+from coadapt.planning.point_based import PointBounds, alpha_policy, point_based
+from coadapt.planning.classic import rocksample_momdp, tag_momdp
 
 __all__ = [
     "MOMDP",
@@ -40,11 +45,17 @@ __all__ = [
     "bam_states",
     "state_index",
     "tiger_momdp",
+    "rocksample_momdp",
+    "tag_momdp",
     "Solution",
     "BeliefGrid",
     "Lattice",
     "solve",
     "default_cap",
+    "grid_estimate",
+    "point_based",
+    "PointBounds",
+    "alpha_policy",
     "belief_grid",
     "find_lattice",
     "grid_points",

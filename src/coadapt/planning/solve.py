@@ -18,7 +18,16 @@ Two solvers share one interface, `solve`:
   and by convexity so does its interpolation at any belief. The policy (one-step
   lookahead on ``U``) is evaluated by `coadapt.planning.evaluate`.
 
-Both also report the Bellman residual ``r``: ``|V* - V_{n+1}| <= gamma r / (1 - gamma)``.
+* ``"point"`` (any MOMDP, any size of belief): point-based value iteration at sampled
+  reachable beliefs (`coadapt.planning.point_based`): alpha vectors from below, sawtooth over
+  the fast informed bound from above, until the target gap or the time limit.
+
+``"auto"`` takes the lattice where there is one, the grid where a grid of resolution at least
+4 fits the memory limit, and point-based value iteration otherwise. Before any heavy work
+`solve` prints its estimate (nodes, memory, work per sweep); a method asked for by name that
+cannot fit ``memory_limit`` is refused at once (``ValueError``) with the reason and what to use.
+
+The lattice and the grid also report the Bellman residual ``r``: ``|V* - V_{n+1}| <= gamma r / (1 - gamma)``.
 Progress goes to stderr every ``progress_every`` sweeps from inside the loop
 (``jax.debug.callback`` under ``lax.cond``), without leaving jit in between.
 
@@ -78,11 +87,12 @@ class Solution(NamedTuple):
     """A solved MOMDP.
 
     Attributes:
-      method: ``"lattice"`` or ``"grid"``.
-      upper: ``[X, N]`` upper bounds of ``V*`` at the nodes.
+      method: ``"lattice"``, ``"grid"`` or ``"point"``.
+      upper: ``[X, N]`` upper bounds of ``V*`` at the nodes (point: the upper points' values).
       lower: ``[X, N]`` (lattice) certified lower bounds of the policy's value; ``None`` (grid).
       q: ``[X, N, A]`` the Q values the policy is greedy in (lattice: backed up from
-        ``lower``; grid: from ``upper``).
+        ``lower``; grid: from ``upper``; point: ``[X, Y, A]`` the fast informed bound at the
+        corners, the policy acting by its alpha vectors' actions).
       value: the value at the initial belief (lattice: the policy's certified value;
         grid: the interpolated grid value).
       upper_bound: certified upper bound of ``V*`` at the initial belief.
@@ -92,7 +102,7 @@ class Solution(NamedTuple):
       residual: last Bellman residual (sup norm of the upper table).
       sweeps: sweeps run.
       seconds: wall time of the whole solve, compilation included.
-      nodes: the `Lattice` or `BeliefGrid`.
+      nodes: the `Lattice`, `BeliefGrid` or (point) `coadapt.planning.point_based.PointBounds`.
       commit_policies: (lattice) int32 ``[J, X]`` the known-y optimal policies the robot
         commits to past the cap.
       commit_values: (lattice) ``[J, X, Y]`` their values (lower bounds) per hidden value.
@@ -286,18 +296,22 @@ def solve(
     chunks: Optional[int] = None,
     devices=None,
     lower_bound: bool = True,
+    time_limit: Optional[float] = None,
+    memory_limit: int = 8 * 2**30,
+    seed: int = 0,
 ) -> Solution:
     """Solve a MOMDP's belief MDP by jitted value iteration, with certified bounds.
 
     Args:
       momdp: the model.
       resolution: M, the Freudenthal grid's resolution (``"grid"``).
-      method: ``"lattice"``, ``"grid"`` or ``"auto"`` (the lattice when the hidden value
-        is static and there are at most ``max_dims`` distinct informative likelihood vectors).
+      method: ``"lattice"``, ``"grid"``, ``"point"`` or ``"auto"`` (the lattice when the hidden
+        value is static and there are at most ``max_dims`` distinct informative likelihood
+        vectors; else the grid when ``resolution >= 4`` and it fits ``memory_limit``; else point).
       cap: largest count per lattice axis (default: `default_cap` of the discount, grown by
         half while the cap rather than the sweeps keeps the gap above ``gap_tol``, up to 64).
       tol: stop when the Bellman residual (sup norm) is below this.
-      gap_tol: (lattice) stop when ``(upper - lower) / |lower|`` at the initial belief is below this.
+      gap_tol: (lattice, point) stop when ``(upper - lower) / |lower|`` at the initial belief is below this.
       max_sweeps: static cap on the sweeps.
       dtype: ``jnp.float32`` (default) or ``jnp.float64`` (runs with x64 enabled).
       progress: print the residual and bounds to stderr every ``progress_every`` sweeps.
@@ -310,6 +324,10 @@ def solve(
       lower_bound: (grid) also compute a certified lower bound of ``V*`` by point-based
         alpha-vector backups (`coadapt.planning.alpha`), when one sweep of them fits four
         memory budgets (else the lower bound is NaN).
+      time_limit: (point) seconds after which the bounds reached are returned (default 60).
+      memory_limit: bytes the tables of a method may take; above it the method is refused
+        (by name) or passed over (``"auto"``).
+      seed: (point) the seed of the belief sampling.
 
     Returns:
       A `Solution`.
@@ -323,11 +341,15 @@ def solve(
     """
     opts = dict(method=method, cap=cap, tol=tol, gap_tol=gap_tol, max_sweeps=max_sweeps, dtype=dtype, progress=progress,
                 progress_every=progress_every, max_dims=max_dims, memory_budget=memory_budget, chunks=chunks, devices=devices,
-                lower_bound=lower_bound)
+                lower_bound=lower_bound, time_limit=time_limit, memory_limit=memory_limit, seed=seed)
+    if method not in METHODS:
+        raise ValueError(f"solve: unknown method {method!r} (expected one of: {', '.join(METHODS)})")
     if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
         with jax.enable_x64(True):
             return solve(momdp, resolution, **opts)
     start = time.perf_counter()
+    if method == "point":
+        return _point_solution(momdp, dtype, progress, time_limit, gap_tol, memory_limit, seed, start)
     every = progress_every if progress else 0
     cast = lambda a: jnp.asarray(a, dtype)
     m = arrays_only(momdp)._replace(branch_prob=cast(momdp.branch_prob), observation=cast(momdp.observation), reward=cast(momdp.reward),
@@ -344,8 +366,23 @@ def solve(
         lat = find_lattice(m, default_cap(float(m.discount)) if cap is None else cap, max_dims=max_dims if method == "auto" else 8)
         if lat is None and method == "lattice":
             raise ValueError("solve(method='lattice'): the MOMDP has no count lattice (moving hidden value or too many likelihood classes)")
-    elif method != "grid":
-        raise ValueError(f"solve: unknown method {method!r} (expected auto, lattice or grid)")
+    if lat is None:
+        est = grid_estimate(momdp, resolution, item)
+        fits = est["bytes"] <= memory_limit
+        if method == "auto" and (resolution < 4 or not fits):
+            if progress:
+                why = f"resolution {resolution} < 4" if resolution < 4 else f"needs {_size(est['bytes'])} > {_size(memory_limit)}"
+                print(f"[coadapt solve] no lattice; a grid on {m.num_hidden} hidden values {why}: point-based instead",
+                      file=sys.stderr, flush=True)
+            return _point_solution(momdp, dtype, progress, time_limit, gap_tol, memory_limit, seed, start)
+        if not fits:
+            raise ValueError(f"solve(method='grid'): a resolution-{resolution} grid on {m.num_hidden} hidden values has "
+                             f"{est['points']:,} points x {num_x} observed states and needs about {_size(est['bytes'])} "
+                             f"(memory limit {_size(memory_limit)}); use method='point' (point-based value iteration) "
+                             f"or a smaller resolution")
+        if progress:
+            print(f"[coadapt solve] grid estimate: {est['points']:,} belief points x {num_x} observed states, "
+                  f"about {_size(est['bytes'])}, {est['flops']:.2e} multiply-adds per sweep", file=sys.stderr, flush=True)
     sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies: belief-independent, so executable
     if lat is not None:
         sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
@@ -394,6 +431,55 @@ def solve(
 
 
 _MAX_CAP = 64
+METHODS = ("auto", "lattice", "grid", "point")
+
+
+def _size(num_bytes: float) -> str:
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if num_bytes >= scale:
+            return f"{num_bytes / scale:.1f} {unit}"
+    return f"{int(num_bytes)} B"
+
+
+def grid_estimate(m: MOMDP, resolution: int, itemsize: int = 4) -> dict:
+    """A grid solve's size before it is built: ``{"points", "bytes", "flops"}`` (flops per sweep).
+
+    Counts the interpolation tables (``C G Y`` indices and weights, ``C <= X A K O`` successor
+    classes) and the sweep's tables (``X A K O G``), from the sizes alone.
+
+    Example:
+      >>> from coadapt.planning.builders import tiger_momdp
+      >>> grid_estimate(tiger_momdp(), 10)["points"]
+      11
+    """
+    y = m.num_hidden
+    g = grid_mod.num_grid_points(y, resolution)
+    per_x = m.num_actions * m.num_branches * m.num_observations
+    classes = m.num_states * per_x
+    return {"points": g, "bytes": int(classes * g * y * (4 + itemsize) + 4 * m.num_states * per_x * g * itemsize),
+            "flops": float(m.num_states * per_x * g * y)}
+
+
+def _point_solution(momdp: MOMDP, dtype, progress: bool, time_limit, gap_tol: float, memory_limit: int, seed: int,
+                    start: float) -> Solution:
+    """`solve` by point-based value iteration: refused at once when its sets cannot fit ``memory_limit``."""
+    from coadapt.planning.point_based import estimate, point_based
+
+    est = estimate(momdp, itemsize=np.dtype(dtype).itemsize)
+    if est["bytes"] > memory_limit:
+        raise ValueError(f"solve(method='point'): {momdp.num_states} observed states x {momdp.num_hidden} hidden values "
+                         f"need about {_size(est['bytes'])} for the smallest sets (memory limit {_size(memory_limit)}); "
+                         f"factor the model (observed parts as observed states) or raise memory_limit")
+    if progress:
+        print(f"[coadapt solve] point-based estimate: {momdp.num_states} observed states x {momdp.num_hidden} hidden values, "
+              f"{est['points']} beliefs backed up per round, about {_size(est['bytes'])} at the start, "
+              f"{est['flops']:.2e} multiply-adds per round; time limit {60.0 if time_limit is None else time_limit:g} s",
+              file=sys.stderr, flush=True)
+    r = point_based(momdp, time_limit=60.0 if time_limit is None else time_limit, gap_tol=gap_tol, dtype=dtype, seed=seed,
+                    progress=progress)
+    b = r.bounds
+    return Solution("point", b.upper.values, None, jnp.moveaxis(b.upper.q, 1, 2), r.lower_bound, r.upper_bound, r.lower_bound,
+                    r.upper_bound - r.lower_bound, b.rounds, time.perf_counter() - start, b)
 
 
 def default_cap(discount: float) -> int:
