@@ -70,6 +70,10 @@ def main(argv=None) -> int:
         if early.devices is not None and early.devices < 1:
             raise UsageError(f"--devices {early.devices}: at least 1")
         _host_devices(early.devices)
+        if os.environ.get("COADAPT_DISTRIBUTED", "") not in ("", "0"):
+            import jax  # every host runs this command; JAX finds the others (docs/scale.md)
+
+            jax.distributed.initialize()
         args = build_parser().parse_args(argv)
         if not args.no_cache:
             from coadapt.cache import enable_compilation_cache

@@ -63,6 +63,9 @@ def _sampler_arguments(p) -> None:
                    help="draws in the prior group, 0 for none (default auto: 1000, fewer past 20,000 participants)")
     o.add_argument("--step-log-likelihood", choices=["auto", "yes", "no"], default="auto",
                    help="store the per-step log-likelihood (default auto: unless it passes 5e7 values)")
+    o.add_argument("--shard", action="store_true",
+                   help="split the count rows over every JAX device (--devices on CPU, GPUs, or all hosts' devices "
+                        "with COADAPT_DISTRIBUTED=1); the chains then run vectorised")
     o.add_argument("--max-memory", type=float, default=None, metavar="GB",
                    help="refuse a fit whose planned peak memory passes this (default: the memory available now)")
 
@@ -119,7 +122,7 @@ def cmd_fit(args) -> int:
         warnings.simplefilter("always", CriterionWarning)
         output = dict(thin=args.thin, prior_draws=args.prior_draws,
                       step_log_likelihood={"auto": "auto", "yes": True, "no": False}[args.step_log_likelihood],
-                      memory_limit=None if args.max_memory is None else args.max_memory * 2**30)
+                      memory_limit=None if args.max_memory is None else args.max_memory * 2**30, shard=args.shard)
         if spec.select is None:  # written by the fit itself, the participant groups in blocks
             idata = fit(sessions, task, model=spec.name, method=args.method, seed=args.seed, progress=not args.quiet,
                         out=args.out, spell=OUTPUT_SPELLING, **output, **sampler, **options)

@@ -23,6 +23,7 @@ from coadapt._atomic import atomic_path
 from coadapt.errors import ConvergenceWarning, InputError
 from coadapt.inference import idata as idata_mod
 from coadapt.inference import output
+from coadapt.inference import shard as shard_mod
 from coadapt.inference.runners import Draws, latent_site_names, run_nuts, run_svi
 from coadapt.pytrees import join_static, split_static
 from coadapt.inference.summary import convergence, summary
@@ -80,7 +81,7 @@ def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, targ
 def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None, draws=None, warmup=None,
         target_accept_prob=None, svi_steps=None, learning_rate=None, seed: int = 0, progress: bool = True,
         step_log_likelihood="auto", prior_draws="auto", thin="auto", out=None, memory_limit=None, spell=None,
-        **options):
+        shard: bool = False, **options):
     """Fit the human model registered as ``model`` to ``sessions`` of ``task``.
 
     Args:
@@ -106,6 +107,9 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         planned output cannot fit is refused before sampling (`output.OutputTooLarge`).
       spell: the caller's spelling of the output options in that refusal (the command line's
         ``--thin``).
+      shard: split the model's count rows over every JAX device (`coadapt.inference.shard`;
+        all hosts' devices after ``jax.distributed.initialize()``); the chains then run
+        vectorised on the mesh.
       **options: the model's options (`HumanModel.options`; BAM: ``k``, ``alpha_prior``,
         ``alpha_grid``, ``eps``, ``collapse``, ``num_nodes``, ``preferred_mode``).
 
@@ -150,6 +154,10 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     data = spec.features(sessions, task, **opts)
     if spec.check is not None:
         spec.check(data, sessions, **opts)
+    if shard:
+        if not spec.sharded_fields:
+            raise InputError(f"shard=True: the {spec.name} model has no count rows to shard")
+        data = shard_mod.shard_data(data, spec.sharded_fields, shard_mod.data_mesh())
     key_fit, key_complete, key_prior = jax.random.split(jax.random.PRNGKey(seed), 3)
 
     draws_ = _sample(spec, data, opts, run, key_fit, progress)

@@ -29,6 +29,7 @@ from numpyro.infer.hmc import hmc
 from numpyro.infer.util import constrain_fn, find_valid_initial_params, potential_energy
 
 from coadapt.errors import InputError
+from coadapt.inference.shard import is_sharded
 from coadapt.pytrees import join_static, split_static
 
 
@@ -240,7 +241,8 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
     """
     arrays, static = split_static(data)
     opts = freeze(options)
-    method = chain_method(chains)
+    # data sharded over devices (`coadapt.inference.shard`): the chains run vectorised on the mesh
+    method = "vectorized" if is_sharded(arrays) else chain_method(chains)
     settings = dict(chains=chains, warmup=warmup, method=method, target_accept_prob=float(target_accept_prob),
                     dense_mass=bool(dense_mass), max_tree_depth=int(max_tree_depth))
     prog = _program(lambda: _NutsProgram(model, static, opts, **settings),

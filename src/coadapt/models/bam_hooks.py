@@ -246,4 +246,5 @@ BAM = HumanModel(
     prior=prior,
     check=check,
     describe=describe,
+    sharded_fields=("counts.rows", "counts.multiplicity"),
 )

@@ -279,6 +279,7 @@ HABIT = HumanModel(
     numpyro_model=numpyro_model,
     log_likelihood=log_likelihood,
     participant_sites=("eta",),
+    sharded_fields=("rows",),
     options=OPTIONS,
     human_policy=human_policy,
     complete=complete,

@@ -99,6 +99,9 @@ class HumanModel(NamedTuple):
       participant_values: optional ``options -> int``: participant-indexed posterior values
         per participant and draw, for the fit's output plan (default: one per
         participant site).
+      sharded_fields: dotted paths into the features whose arrays ``fit(..., shard=True)``
+        splits along their first axis over the devices (`coadapt.inference.shard`): the
+        unique count rows the log-density sums over.
     """
 
     name: str
@@ -121,6 +124,7 @@ class HumanModel(NamedTuple):
     summarize: Callable[..., Any] | None = None
     headline: tuple = ()
     participant_values: Callable[[dict], int] | None = None
+    sharded_fields: tuple = ()
 
     def option(self, name: str) -> Option:
         for opt in self.options:
