@@ -135,6 +135,10 @@ def test_sawtooth_matches_its_definition_and_is_homogeneous(rng, x64):
         assert float(got) == pytest.approx(brute_upper(q, points, x, b), abs=1e-9)
         twice = sawtooth(jnp.asarray(2 * b), upper.q[x], upper.corner[x], upper.inv[x], upper.excess[x])
         assert float(twice) == pytest.approx(2 * float(got), abs=1e-9)
+        b[0] = 0.0  # a zero where a stored point has none, and one where it has one (bs[0, 0] = 0)
+        b /= b.sum()
+        got = sawtooth(jnp.asarray(b), upper.q[x], upper.corner[x], upper.inv[x], upper.excess[x])
+        assert float(got) == pytest.approx(brute_upper(q, points, x, b), abs=1e-9)
 
 
 @pytest.mark.parametrize("make", [lambda: tiny_pomdp(0), lambda: random_momdp(3)])

@@ -40,7 +40,7 @@ import numpy as np
 
 from coadapt.planning.momdp import MOMDP
 
-BIG = 1e30  # "no support" in the sawtooth ratios: b(y) * BIG is 0 where b(y) = 0 and huge elsewhere
+OFF = -1.0  # an upper point's inverse belief off its support: such y do not enter its sawtooth ratio
 
 
 class PointTables(NamedTuple):
@@ -229,7 +229,7 @@ def sawtooth(beta, q, corner, inv, excess):
       beta: ``[..., Y]`` beliefs (any mass).
       q: ``[..., A, Y]`` the fast informed bound of each belief's observed state.
       corner: ``[..., Y]`` corner values ``max_a q``.
-      inv: ``[..., M, Y]`` ``1 / b_i`` on the stored points' support, `BIG` off it, 0 in empty slots.
+      inv: ``[..., M, Y]`` ``1 / b_i`` on the stored points' support, `OFF` off it, 0 in empty slots.
       excess: ``[..., M]`` ``v_i - b_i . corner`` (``<= 0``; 0 in empty slots).
 
     Returns:
@@ -237,5 +237,5 @@ def sawtooth(beta, q, corner, inv, excess):
     """
     fib = jnp.einsum("...y,...ay->...a", beta, q).max(-1)
     base = (beta * corner).sum(-1)
-    ratio = (beta[..., None, :] * inv).min(-1)  # [..., M]
+    ratio = jnp.where(inv >= 0, beta[..., None, :] * inv, jnp.inf).min(-1)  # [..., M]; empty slots: 0
     return jnp.minimum(fib, base + jnp.minimum((ratio * excess).min(-1), 0.0))

@@ -46,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coadapt.planning.bounds import (BIG, PointTables, back_project, fast_informed_bound, known_state_values, point_tables, sawtooth,
+from coadapt.planning.bounds import (OFF, PointTables, back_project, fast_informed_bound, known_state_values, point_tables, sawtooth,
                                      successor_beliefs)
 from coadapt.planning.mdp import arrays_only
 from coadapt.planning.momdp import MOMDP
@@ -75,7 +75,7 @@ class UpperSet(NamedTuple):
       beliefs: ``[X, M, Y]`` stored beliefs ``b_i``.
       values: ``[X, M]`` their upper values ``v_i``.
       count: int32 ``[X]`` points in use.
-      inv: ``[X, M, Y]`` ``1 / b_i`` on the support, `BIG` off it, 0 in unused slots.
+      inv: ``[X, M, Y]`` ``1 / b_i`` on the support, `OFF` (-1) off it, 0 in unused slots.
       excess: ``[X, M]`` ``v_i - b_i . corner`` (0 in unused slots).
       q: ``[X, A, Y]`` the fast informed bound.
       corner: ``[X, Y]`` ``max_a q``: the upper values of the point beliefs.
@@ -182,7 +182,7 @@ def insert_lower(lower: LowerSet, xs, vectors, actions, beliefs, keep):
 
 
 def _point_tables(beliefs, values, corner):
-    inv = jnp.where(beliefs > 0, 1.0 / jnp.where(beliefs > 0, beliefs, 1.0), BIG)
+    inv = jnp.where(beliefs > 0, 1.0 / jnp.where(beliefs > 0, beliefs, 1.0), OFF)
     return inv, jnp.minimum(values - (beliefs * corner).sum(-1), 0.0)
 
 
