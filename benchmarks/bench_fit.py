@@ -16,7 +16,16 @@ Rao-Blackwellised alpha draws, log-likelihood, InferenceData; compilation includ
   compilation cache, beside the same model in PyMC (`bench_process.py`, which needs a
   PyMC environment; see its docstring).
 
-Run: ``python benchmarks/bench_fit.py [--sizes 100 1000 10000] [--devices 4] [--json out.json]``.
+* ``--scale 100000 1000000``: whole ``coadapt fit bam`` processes on simulated logs of
+  that many participants x 3 sessions, with their defaults (the output plan, thinning and
+  the streamed write of `coadapt.inference.output`): wall time, peak resident memory
+  (``getrusage`` of the child), R-hat max and bulk / tail ESS min over every parameter
+  (the ``--summary`` JSON), or the refusal and how long it took; and, in the same run,
+  the same model on a random 10,000-participant subset as the reference: its time, and
+  the shared parameters of both fits side by side (difference in posterior sds).
+
+Run: ``python benchmarks/bench_fit.py [--sizes 100 1000 10000] [--devices 4] [--json out.json]``;
+``python benchmarks/bench_fit.py --scale 100000 1000000`` for the scale runs only.
 ``--devices`` sets XLA's host device count before JAX starts, so NUTS runs its chains in
 parallel (``chain_method="parallel"``); ``--devices 1`` runs them vectorised.
 """
@@ -38,7 +47,12 @@ def main(argv=None):
     parser.add_argument("--no-svi", action="store_true")
     parser.add_argument("--json", default=None)
     parser.add_argument("--process", action="store_true", help="also time whole processes (bench_process.py)")
+    parser.add_argument("--scale", type=int, nargs="*", default=None,
+                        help="whole coadapt fit processes at these sizes (e.g. 100000 1000000), then stop")
+    parser.add_argument("--workdir", default=None, help="where --scale keeps its simulated logs (default: a temp dir)")
     args = parser.parse_args(argv)
+    if args.scale is not None:
+        return scale(args.scale or [100_000, 1_000_000], args.workdir, args.json)
     if args.devices > 1:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}").strip()
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -134,5 +148,95 @@ def main(argv=None):
             json.dump({"fits": rows, "belief_update_us": latency_us, "devices": jax.local_device_count()}, f, indent=1)
 
 
+def _process(command):
+    """Run a command; ``(seconds, peak RSS bytes, returncode, stderr)`` of that child alone."""
+    start = time.perf_counter()
+    pid = os.fork()
+    if pid == 0:  # a child of our own, so that its getrusage is its alone
+        err = os.open(command[-1], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(err, 2)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+        os.execvp(command[0], command[:-1])
+    _, status, usage = os.wait4(pid, 0)
+    seconds = time.perf_counter() - start
+    with open(command[-1]) as f:
+        stderr = f.read()
+    return seconds, usage.ru_maxrss * 1024, os.waitstatus_to_exitcode(status), stderr
+
+
+def scale(sizes, workdir, json_path):
+    """Whole `coadapt fit bam` processes at ``sizes`` participants, with a 10,000-participant reference."""
+    import tempfile
+
+    import numpy as np
+
+    work = workdir or tempfile.mkdtemp(prefix="coadapt-scale-")
+    os.makedirs(work, exist_ok=True)
+    exe = os.path.join(os.path.dirname(sys.executable), "coadapt")
+    rows = []
+    for n in sizes:
+        logs = os.path.join(work, f"p{n}.parquet")
+        if not os.path.exists(logs):
+            t = time.perf_counter()
+            seconds, rss, rc, err = _process([exe, "--quiet", "simulate", "--participants", str(n), "--sessions", "3",
+                                              "--out", logs, os.path.join(work, "sim.err")])
+            assert rc == 0, err
+            print(f"simulated {n:,} participants x 3 sessions in {seconds:.0f} s", file=sys.stderr)
+        out, summary = os.path.join(work, f"f{n}.nc"), os.path.join(work, f"f{n}.json")
+        for f in (out, summary):
+            if os.path.exists(f):
+                os.remove(f)
+        seconds, rss, rc, err = _process([exe, "fit", "bam", logs, "--out", out, "--summary", summary,
+                                          os.path.join(work, f"fit{n}.err")])
+        row = {"participants": n, "seconds": round(seconds, 1), "peak_gb": round(rss / 2**30, 2), "exit": rc,
+               "plan": [line for line in err.splitlines() if line.startswith(("output:", "memory:"))]}
+        if rc == 0:
+            with open(summary) as f:
+                report = json.load(f)
+            params = report["parameters"]
+            row.update(rhat_max=round(report["rhat_max"], 4), ess_bulk_min=round(report["ess_bulk_min"], 1),
+                       ess_tail_min=round(report["ess_tail_min"], 1), converged=report["converged"],
+                       draws=report["chains"] * report["draws"],
+                       shared={k: (params[k]["mean"], params[k]["sd"]) for k in ("alpha_mean", "alpha_concentration", "eps")})
+        else:
+            row["message"] = err.strip().splitlines()[-1]
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr)
+    # the reference: the same model on a random 10,000-participant subset of the first size, same run
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    first = sizes[0]
+    table = pq.read_table(os.path.join(work, f"p{first}.parquet"))
+    people = np.unique(np.asarray(table.column("participant").to_pylist(), dtype=object))
+    keep = np.random.default_rng(0).choice(people, size=min(10_000, len(people)), replace=False)
+    sub = os.path.join(work, f"p{first}-subset.parquet")
+    pq.write_table(table.filter(pc.is_in(table.column("participant"), value_set=pa.array(list(keep)))), sub)
+    ref_out, ref_summary = os.path.join(work, "ref.nc"), os.path.join(work, "ref.json")
+    seconds, rss, rc, err = _process([exe, "fit", "bam", sub, "--out", ref_out, "--summary", ref_summary,
+                                      os.path.join(work, "ref.err")])
+    with open(ref_summary) as f:
+        ref = json.load(f)["parameters"]
+    print(f"\n| participants | exit | seconds | peak memory | draws kept | R-hat max | bulk ESS min | tail ESS min |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['participants']:,} | {r['exit']} | {r['seconds']:.0f} | {r['peak_gb']:.2f} GB | {r.get('draws', '-')} | "
+              f"{r.get('rhat_max', '-')} | {r.get('ess_bulk_min', '-')} | {r.get('ess_tail_min', '-')} |")
+    print(f"| 10,000 subset (reference) | {rc} | {seconds:.0f} | {rss / 2**30:.2f} GB | | | | |")
+    for r in rows:
+        if "shared" not in r:
+            print(f"{r['participants']:,}: {r['message']}")
+            continue
+        print(f"\nshared parameters at {r['participants']:,} against the 10,000 subset (difference in the subset's sds):")
+        for k, (mean, sd) in r["shared"].items():
+            print(f"  {k}: {mean:.4f} +/- {sd:.4f} vs {ref[k]['mean']:.4f} +/- {ref[k]['sd']:.4f} "
+                  f"({(mean - ref[k]['mean']) / ref[k]['sd']:+.2f} sd)")
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump({"scale": rows, "reference_seconds": seconds, "reference": ref}, f, indent=1)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

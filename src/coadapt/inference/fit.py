@@ -12,6 +12,7 @@ exactly: its draws come from the ``complete`` hook alone (method ``"exact"``).
 from __future__ import annotations
 
 import sys
+import time
 import warnings
 
 import arviz as az
@@ -24,9 +25,9 @@ from coadapt.errors import ConvergenceWarning, InputError
 from coadapt.inference import idata as idata_mod
 from coadapt.inference import output
 from coadapt.inference import shard as shard_mod
-from coadapt.inference.runners import Draws, latent_site_names, run_nuts, run_svi
+from coadapt.inference.runners import Draws, Progress, latent_site_names, run_nuts, run_svi
 from coadapt.pytrees import join_static, split_static
-from coadapt.inference.summary import convergence, summary
+from coadapt.inference.summary import convergence, remember, summary
 from coadapt.models.registry import get_model
 
 METHODS = ("nuts", "svi")
@@ -186,7 +187,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     prior = _prior(spec, data, opts, key_prior, plan.prior_draws, None) if plan.prior_draws else None
     shape = (chains_, kept)
     parts = dict(spec=spec, data=data, opts=opts, flat=flat, num=num, kept=kept, key=key_complete, block=plan.block,
-                 steps=plan.step_log_likelihood, big=big)
+                 steps=plan.step_log_likelihood, big=big, progress=progress)
     if out is None:
         store = _MemoryStore(shape)
         _participant_groups(store=store, **parts)
@@ -196,27 +197,32 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
             obs_name=spec.observation, sample_stats=stats, log_likelihood=store.ll, log_likelihood_steps=store.steps_ll,
             observed=described.get("observed"), constant=described.get("constant"), coords=described.get("coords"),
             dims=described.get("dims"), losses=draws_.losses, attrs=attrs)
-        return _checked(idata, spec, draws_.method)
+        return _checked(idata, spec, draws_.method, progress)
     with atomic_path(out) as tmp:
         writer = output.NetcdfWriter(tmp)
         store = _FileStore(writer, shape, sessions.participant_ids, described, spec, attrs)
         _participant_groups(store=store, **parts)
         store.finish(prior, stats, draws_.losses)
         lazy = az.from_netcdf(tmp)
-        report = _report(lazy, spec, draws_.method)
+        report = _report(lazy, spec, draws_.method, progress)
+        table = summary(lazy) if draws_.method == "nuts" else None  # remembered: not computed again
         _close(lazy)
         writer.set_attrs(idata_mod.clean_attrs({"converged": report["converged"]}))
         writer.close_file()
-    return az.from_netcdf(out)
+    written = az.from_netcdf(out)
+    if table is not None:
+        remember(written, table)
+    return written
 
 
 def _participant_variables(spec, opts) -> int:
     return int(spec.participant_values(opts)) if spec.participant_values is not None else max(1, len(spec.participant_sites))
 
 
-def _participant_groups(*, store, spec, data, opts, flat, num, kept, key, block, steps, big):
+def _participant_groups(*, store, spec, data, opts, flat, num, kept, key, block, steps, big, progress):
     """The model's ``complete`` and log-likelihood hooks a block of draws at a time, each block stored at once."""
     ranges = output.blocks(num, block)
+    bar = Progress(f"{spec.name} participant draws and log-likelihood", num, progress and len(ranges) > 1)
     for b, (i0, i1) in enumerate(ranges):
         part = {k: v[i0:i1] for k, v in flat.items()}
         block_key = key if len(ranges) == 1 else jax.random.fold_in(key, b)
@@ -230,6 +236,8 @@ def _participant_groups(*, store, spec, data, opts, flat, num, kept, key, block,
             raise RuntimeError("internal error: a non-finite participant log-likelihood; please report with the seed and data")
         steps_ll = np.asarray(spec.step_log_likelihood(data, part, **opts)) if steps else None
         store.put(i0, {k: np.asarray(v) for k, v in part.items()}, ll, steps_ll, big, kept)
+        bar.update(i1 - i0, "draws")
+    bar.close()
 
 
 class _MemoryStore:
@@ -324,16 +332,28 @@ def _close(idata) -> None:
         idata[group].close()
 
 
-def _report(idata, spec, method):
+def _report(idata, spec, method, progress=False):
+    post = idata.posterior
+    size = sum(int(np.prod(v.shape)) for v in post.data_vars.values())
+    loud = progress and method == "nuts" and size > 5e7
+    if loud:
+        start = time.perf_counter()
+        print(f"diagnostics: {size:.3g} draws of {sum(1 for _ in post.data_vars)} variables, a chunk of participants "
+              "at a time ...", file=sys.stderr, flush=True)
     report = convergence(idata, summary(idata) if method == "nuts" else None)
+    if loud:
+        print(f"diagnostics: done ({time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
     if not report["converged"]:
-        warnings.warn(f"fit diagnostics: {spec.name} by {method} did not converge: " + "; ".join(report["problems"]),
+        thin = int(idata.posterior.attrs.get("thin", 1))
+        hint = (f" (every {thin}th draw was kept to bound the output: more draws, --thin 1 or --thin "
+                f"{max(1, thin // 2)}, give R-hat and ESS more to work with)" if thin > 1 else "")
+        warnings.warn(f"fit diagnostics: {spec.name} by {method} did not converge: " + "; ".join(report["problems"]) + hint,
                       ConvergenceWarning, stacklevel=3)
     return report
 
 
-def _checked(idata, spec, method):
-    report = _report(idata, spec, method)
+def _checked(idata, spec, method, progress=False):
+    report = _report(idata, spec, method, progress)
     idata_mod.set_attrs(idata, converged=report["converged"])
     return idata
 

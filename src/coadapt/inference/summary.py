@@ -77,12 +77,19 @@ def summary(idata, *, var_names=None, hdi_prob: float = 0.94) -> pd.DataFrame:
     if key in _TABLES and _TABLES[key][0]() is idata:
         return _TABLES[key][1].copy()
     table = _summary(idata, var_names, hdi_prob)
+    remember(idata, table, var_names=var_names, hdi_prob=hdi_prob)
+    return table.copy()
+
+
+def remember(idata, table: pd.DataFrame, *, var_names=None, hdi_prob: float = 0.94) -> None:
+    """Keep ``table`` as ``summary(idata)``'s answer while ``idata`` lives (the same draws reopened
+    from the file a fit wrote need not be summarised twice)."""
+    key = (id(idata), id(idata.posterior), tuple(var_names or ()), hdi_prob)
     try:
         _TABLES[key] = (weakref.ref(idata), table)
         weakref.finalize(idata, _TABLES.pop, key, None)
     except TypeError:  # not weak-referenceable: no memo
         pass
-    return table.copy()
 
 
 def _summary(idata, var_names, hdi_prob):
