@@ -2,6 +2,7 @@
 bounds that bracket exact optima, and agreement with the grid solver."""
 
 import itertools
+import json
 
 import jax
 import jax.numpy as jnp
@@ -212,3 +213,41 @@ def test_sparse_known_state_values_match_the_dense_ones(x64):
     q, v = known_state_values(point_tables(m, jnp.float64), pols, tol=1e-12)
     np.testing.assert_allclose(np.asarray(q), np.asarray(mdp_values(arrays_only(m), tol=1e-12).q), atol=1e-8)
     np.testing.assert_allclose(np.asarray(v), np.asarray(policy_values(arrays_only(m), pols, tol=1e-12)), atol=1e-8)
+
+
+def hallway_sized(path, seed=0, num_y=60, num_a=5, num_o=21):
+    """A random POMDP of Hallway's size (60 states, 5 actions, 21 observations; sparse moves) written as .pomdp."""
+    from coadapt.planning.formats import write_model
+
+    rng = np.random.default_rng(seed)
+    trans = np.zeros((num_a, num_y, num_y))
+    for a, y in itertools.product(range(num_a), range(num_y)):
+        nxt = rng.choice(num_y, size=3, replace=False)
+        trans[a, y, nxt] = rng.dirichlet(np.ones(3))
+    obs = rng.dirichlet(np.ones(num_o) * 0.3, size=(num_a, num_y))
+    m = MOMDP(successor=np.zeros((1, num_a, 1), np.int32), branch_prob=np.ones((1, num_a, 1, num_y)), observation=obs[None],
+              reward=rng.uniform(-1, 1, (1, num_a, num_y)), terminal=np.zeros(1, bool), discount=np.asarray(0.95),
+              initial_state=np.asarray(0, np.int32), initial_belief=np.full(num_y, 1.0 / num_y), hidden_transition=trans[None, :, None])
+    write_model(m, path, "pomdp")
+    return path
+
+
+def test_hallway_sized_grid_is_refused_at_once_saying_what_to_use(tmp_path, capsys):
+    from coadapt.cli import main
+
+    path = hallway_sized(tmp_path / "hallway_sized.pomdp")
+    assert main(["solve", str(path), "--method", "grid", "--grid-resolution", "4", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "595,665 points" in err and "use method='point'" in err and "\n" not in err.strip()
+
+
+@pytest.mark.slow  # end to end: compiles the point-based program
+def test_hallway_sized_auto_goes_point_based_with_estimate_and_progress(tmp_path, capsys):
+    from coadapt.cli import main
+
+    path = hallway_sized(tmp_path / "hallway_sized.pomdp")
+    assert main(["solve", str(path), "--time-limit", "15", "--episodes", "64", "--json"]) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert report["method"] == "point" and report["lower_bound"] <= report["upper_bound"]
+    assert "point-based estimate" in captured.err and "[coadapt solve/point] round" in captured.err

@@ -34,7 +34,7 @@ from coadapt.planning.policy import (
 )
 from coadapt.planning.prior import prior_from_posterior
 from coadapt.planning.solve import BeliefGrid, Solution, belief_grid, default_cap, grid_estimate, solve
-from coadapt.planning.point_based import PointBounds, alpha_policy, point_based
+from coadapt.planning.point_based import PointBounds, alpha_policy  # the solver itself: solve(method="point")
 from coadapt.planning.classic import rocksample_momdp, tag_momdp
 
 __all__ = [
@@ -53,7 +53,6 @@ __all__ = [
     "solve",
     "default_cap",
     "grid_estimate",
-    "point_based",
     "PointBounds",
     "alpha_policy",
     "belief_grid",

@@ -355,7 +355,6 @@ def solve(
     m = arrays_only(momdp)._replace(branch_prob=cast(momdp.branch_prob), observation=cast(momdp.observation), reward=cast(momdp.reward),
                        discount=cast(momdp.discount), initial_belief=cast(momdp.initial_belief),
                        hidden_transition=None if momdp.hidden_transition is None else cast(momdp.hidden_transition))
-    mdp = mdp_values(m, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
     x0, num_x = int(m.initial_state), m.num_states
     mesh = None if devices is None else state_mesh(None if devices == "all" else devices)
     ndev = 1 if mesh is None else mesh.devices.size
@@ -383,6 +382,7 @@ def solve(
         if progress:
             print(f"[coadapt solve] grid estimate: {est['points']:,} belief points x {num_x} observed states, "
                   f"about {_size(est['bytes'])}, {est['flops']:.2e} multiply-adds per sweep", file=sys.stderr, flush=True)
+    mdp = mdp_values(m, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
     sigma = jnp.argmax(mdp.q, axis=1).T  # [Y, X] the known-y optimal policies: belief-independent, so executable
     if lat is not None:
         sigma_values = policy_values(m, sigma, tol=1e-6 if np.dtype(dtype) == np.float32 else 1e-10, max_sweeps=max_sweeps)
