@@ -172,6 +172,12 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     num = chains_ * kept
     flat = {name: jax.numpy.asarray(v.reshape((num,) + v.shape[2:])) for name, v in samples.items()}
     described = spec.describe(data, sessions, task, **opts) if spec.describe is not None else {}
+    steps_labels = (described.get("coords") or {}).get("step")
+    if steps_labels is not None and len(steps_labels) > output.STEP_LABELS_MAX:
+        # "<session>/<t>" labels of millions of steps make every reader build a string index (seconds per
+        # million); the steps are then numbered, and constant_data's step_session and step_t say where each is
+        described = {**described, "coords": {**described["coords"], "step": np.arange(len(steps_labels))},
+                     "attrs": {**described.get("attrs", {}), "step_coordinate": "positions; see step_session, step_t"}}
     dims = described.get("dims") or {}
     big = lambda name: name in spec.participant_sites or "participant" in dims.get(name, ())  # noqa: E731
     attrs = {"model": spec.name, "method": draws_.method, "seed": int(seed),
@@ -203,7 +209,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         store = _FileStore(writer, shape, sessions.participant_ids, described, spec, attrs)
         _participant_groups(store=store, **parts)
         store.finish(prior, stats, draws_.losses)
-        lazy = az.from_netcdf(tmp)
+        lazy = _checkable(tmp)
         report = _report(lazy, spec, draws_.method, progress)
         table = summary(lazy) if draws_.method == "nuts" else None  # remembered: not computed again
         _close(lazy)
@@ -325,6 +331,16 @@ class _FileStore(_MemoryStore):
         for group in small.groups():
             writer.dataset(group, small[group])
         writer.close_file()
+
+
+def _checkable(path):
+    """The groups the convergence checks read, opened lazily (not the step-indexed ones)."""
+    import h5netcdf
+    import xarray as xr
+
+    with h5netcdf.File(path, "r") as f:
+        present = [g for g in ("posterior", "sample_stats", "svi") if g in f.groups]
+    return az.InferenceData(**{g: xr.open_dataset(path, group=g, engine="h5netcdf") for g in present})
 
 
 def _close(idata) -> None:

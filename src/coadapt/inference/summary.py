@@ -206,14 +206,16 @@ def summary_json(idata, table: pd.DataFrame | None = None) -> dict:
     table = summary(idata) if table is None else table
     report = convergence(idata, table)
 
-    def num(v):
-        return None if not np.isfinite(v) else float(v)
-
+    values = table.to_numpy(np.float64)
+    cells = np.where(np.isfinite(values), values, np.nan).tolist()  # one conversion, not a row at a time
+    columns = list(table.columns)
+    parameters = {name: {col: (None if v != v else v) for col, v in zip(columns, row)}
+                  for name, row in zip(table.index, cells)}
     return {
         "model": idata.posterior.attrs.get("model"),
         "method": idata.posterior.attrs.get("method"),
         "chains": int(idata.posterior.sizes["chain"]),
         "draws": int(idata.posterior.sizes["draw"]),
-        "parameters": {name: {col: num(v) for col, v in row.items()} for name, row in table.iterrows()},
+        "parameters": parameters,
         **{k: v for k, v in report.items()},
     }
