@@ -4,8 +4,8 @@ Two value sets per observed state ``x`` (the MOMDP factoring: the observed part 
 the sets, as in SARSOP):
 
 * a **lower set** of alpha vectors ``alpha [Y]``, each the value of a conditional plan, so
-  ``max_alpha b . alpha <= V*(x, b)``; it starts from belief-independent policies (each
-  action played for ever, the known-y optimal policies) and grows by point-based backups
+  ``max_alpha b . alpha <= V*(x, b)``; it starts from the blind policies (each action played
+  for ever) and grows by point-based backups
   (Pineau et al. 2003): at ``(x, b)``, each branch and observation keeps the alpha of
   ``x'_k`` that is best at ``beta_{a k o}``, and
   ``alpha_a = R(x, a) + gamma sum_{k, o} P(k, y', o | x, a, .) alpha_{a k o}``;
@@ -356,17 +356,12 @@ def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max
 # --- starting sets ------------------------------------------------------------------------------
 
 
-def _initial_sets(m: MOMDP, t: PointTables, num_slots: int, max_policies: int = 64):
-    """Lower set from belief-independent policies (each action for ever; the known-y optimal
-    policies while there are at most ``max_policies`` in all); upper set empty over the fast informed bound."""
+def _initial_sets(m: MOMDP, t: PointTables, num_slots: int):
+    """Lower set from the blind policies (each action for ever, as SARSOP starts); upper set empty over the fast informed bound."""
     num_x, num_a, num_y = m.num_states, m.num_actions, m.num_hidden
     tol = 1e-6 * (1 + float(jnp.abs(m.reward).max()))
-    blind = np.repeat(np.arange(num_a)[:, None], num_x, 1)
-    q_mdp, vals = known_state_values(t, jnp.asarray(blind, jnp.int32), tol=tol)
-    pols = blind
-    if num_a + num_y <= max_policies:
-        pols = np.unique(np.concatenate([blind, np.asarray(jnp.argmax(q_mdp, axis=1)).T]), axis=0)
-        _, vals = known_state_values(t, jnp.asarray(pols, jnp.int32), tol=tol)
+    pols = np.repeat(np.arange(num_a)[:, None], num_x, 1)
+    q_mdp, vals = known_state_values(t, jnp.asarray(pols, jnp.int32), tol=tol)
     vals = np.asarray(vals)  # [J, X, Y]
     # keep, per state, the policies best at the uniform belief or (start state) at the initial belief
     witness = np.stack([np.full(num_y, 1.0 / num_y), np.asarray(m.initial_belief, np.float64)])  # [2, Y]
