@@ -485,13 +485,16 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
     lo0, up0, _ = _root_bounds(lower, upper, starts, weights, b0)
     lb, ub = float(lo0), float(up0)
     history, rounds, last_print = [(time.perf_counter() - start, lb, ub)], 0, -math.inf
-    while rounds < max_rounds and not _closed(lb, ub, gap_tol) and time.perf_counter() - start < time_limit:
+    durations = [0.0, math.inf]  # the last two rounds' seconds: a round expected to end past the limit is not started
+    while rounds < max_rounds and not _closed(lb, ub, gap_tol) and time.perf_counter() - start + min(durations) < time_limit:
+        began = time.perf_counter()
         key, sub = jax.random.split(key)
         r = _round(t, lower, upper, sub, starts, weights, b0, num=trajectories, depth=depth)
         lower, upper, rounds = r.lower, r.upper, rounds + 1
-        # the bounds only tighten: keep the best seen (the sets are never worse at the root than before a prune)
+        # keep the best certified bounds seen (a pruned upper set can read higher at the root than an earlier one)
         lb, ub = max(lb, float(r.lower_bound)), min(ub, float(r.upper_bound))
         now = time.perf_counter() - start
+        durations = [durations[1], time.perf_counter() - began]  # one of two may include a compilation
         history.append((now, lb, ub))
         full = max(int(np.asarray(lower.count).max()) / lower.vectors.shape[1], int(np.asarray(upper.count).max()) / upper.beliefs.shape[1])
         if bool(r.overflow) or full > 0.75:
