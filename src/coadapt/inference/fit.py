@@ -158,7 +158,9 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     if shard:
         if not spec.sharded_fields:
             raise InputError(f"shard=True: the {spec.name} model has no count rows to shard")
-        data = shard_mod.shard_data(data, spec.sharded_fields, shard_mod.data_mesh())
+        data, described_from = shard_mod.shard_data(data, spec.sharded_fields, shard_mod.data_mesh()), data
+    else:
+        described_from = data
     key_fit, key_complete, key_prior = jax.random.split(jax.random.PRNGKey(seed), 3)
 
     draws_ = _sample(spec, data, opts, run, key_fit, progress)
@@ -171,7 +173,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     stats = {k: v.reshape((chains_, per_chain))[:, ::step] for k, v in draws_.stats.items()}
     num = chains_ * kept
     flat = {name: jax.numpy.asarray(v.reshape((num,) + v.shape[2:])) for name, v in samples.items()}
-    described = spec.describe(data, sessions, task, **opts) if spec.describe is not None else {}
+    described = spec.describe(described_from, sessions, task, **opts) if spec.describe is not None else {}
     steps_labels = (described.get("coords") or {}).get("step")
     if steps_labels is not None and len(steps_labels) > output.STEP_LABELS_MAX:
         # "<session>/<t>" labels of millions of steps make every reader build a string index (seconds per
@@ -190,7 +192,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         attrs.update(svi_steps=int(run["svi_steps"]), learning_rate=float(run["learning_rate"]))
     if step > 1:
         attrs.update(thin=int(step), draws_sampled=int(per_chain))
-    prior = _prior(spec, data, opts, key_prior, plan.prior_draws, None) if plan.prior_draws else None
+    prior = _prior(spec, described_from, opts, key_prior, plan.prior_draws, None) if plan.prior_draws else None
     shape = (chains_, kept)
     parts = dict(spec=spec, data=data, opts=opts, flat=flat, num=num, kept=kept, key=key_complete, block=plan.block,
                  steps=plan.step_log_likelihood, big=big, progress=progress)
