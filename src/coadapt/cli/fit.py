@@ -113,6 +113,9 @@ def cmd_fit(args) -> int:
     except InputError as e:
         raise UsageError(str(e)) from None
     task = _task(args)
+    from coadapt.inference.output import check_rows, count_rows
+
+    check_rows(count_rows(args.logs), None if args.max_memory is None else args.max_memory * 2**30)
     sessions = _read_logs(args.logs, task)
     _log(args, f"read {sessions.num_sessions} sessions of {sessions.num_participants} participants; "
                f"fitting {spec.name} by {args.method}" + "".join(f", {k}={v}" for k, v in options.items()))

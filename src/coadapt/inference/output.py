@@ -84,8 +84,22 @@ class OutputPlan(NamedTuple):
     block: int
 
 
+def _own_rss() -> int:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
 def available_memory() -> int:
-    """Bytes of memory available now (``MemAvailable``; ``COADAPT_MEMORY_LIMIT`` in GB overrides).
+    """Bytes this process may hold at its peak: what it holds now plus ``MemAvailable``.
+
+    (The plan's peak counts the logs and features the process already holds.)
+    ``COADAPT_MEMORY_LIMIT`` in GB overrides.
 
     Example:
       >>> available_memory() > 0
@@ -101,7 +115,7 @@ def available_memory() -> int:
         with open("/proc/meminfo") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    return int(line.split()[1]) * 1024 + _own_rss()
     except OSError:
         pass
     try:
@@ -238,6 +252,56 @@ def check_plan(plan: OutputPlan, spell=None) -> None:
         f"{'is allowed' if 'COADAPT_MEMORY_LIMIT' in os.environ else 'is available'} "
         f"({plan.participants:,} participants, {plan.chains} x {plan.kept} draws kept); nothing was sampled. "
         + ("To make it fit: " + "; ".join(hints) + "." if hints else ""))
+
+
+def count_rows(paths) -> int:
+    """Rows in log files without reading them: parquet metadata, newlines in text files.
+
+    An upper bound on the logged steps (a CSV's header and blank lines count too); for
+    `check_rows`, which refuses hopeless fits before the logs are read.
+
+    Example:
+      >>> import tempfile, os
+      >>> path = os.path.join(tempfile.mkdtemp(), "logs.csv")
+      >>> _ = open(path, "w").write("session,participant\ns1,p1\ns1,p1\n")
+      >>> count_rows(path)
+      3
+    """
+    from coadapt.logs._formats import expand_paths, suffix
+
+    files, _ = expand_paths(paths)
+    total = 0
+    for path in files:
+        try:
+            if suffix(path) == ".parquet":
+                import pyarrow.parquet as pq
+
+                total += pq.ParquetFile(path).metadata.num_rows
+            else:
+                with open(path, "rb") as f:
+                    total += sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 24), b""))
+        except Exception:  # noqa: BLE001 - unreadable files are the reader's to explain
+            continue
+    return total
+
+
+def check_rows(rows: int, memory_limit=None) -> None:
+    """Refuse, before reading them, logs whose steps alone cannot fit the memory (`STEP_BYTES` each).
+
+    Example:
+      >>> check_rows(10**9, memory_limit=8 * GB)  # doctest: +ELLIPSIS
+      Traceback (most recent call last):
+      ...
+      coadapt.inference.output.OutputTooLarge: 1,000,000,000 logged steps need about ... GB ...
+    """
+    limit = available_memory() if memory_limit is None else int(memory_limit)
+    need = BASE_BYTES + STEP_BYTES * int(rows)
+    if need > limit:
+        raise OutputTooLarge(
+            f"{int(rows):,} logged steps need about {_size(need)} of memory to read and fit (about {STEP_BYTES} bytes "
+            f"a step: the logs, the model's features, the observed and constant groups) and {_size(limit)} "
+            f"{'is allowed' if 'COADAPT_MEMORY_LIMIT' in os.environ else 'is available'}; nothing was read. "
+            "Fit a subset of the participants, or on a machine with more memory.")
 
 
 def blocks(total: int, size: int):
