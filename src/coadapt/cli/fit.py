@@ -113,7 +113,8 @@ def cmd_fit(args) -> int:
     except InputError as e:
         raise UsageError(str(e)) from None
     task = _task(args)
-    from coadapt.inference.output import check_rows, count_rows
+    from coadapt.inference.output import check_rows
+    from coadapt.logs import count_rows
 
     check_rows(count_rows(args.logs), None if args.max_memory is None else args.max_memory * 2**30)
     sessions = _read_logs(args.logs, task)

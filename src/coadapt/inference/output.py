@@ -82,6 +82,7 @@ class OutputPlan(NamedTuple):
     streamed: bool
     limit_bytes: int
     block: int
+    limited: bool = False
 
 
 def _own_rss() -> int:
@@ -181,7 +182,7 @@ def plan_output(*, participants: int, steps: int, chains: int, draws: int, parti
     peak = BASE_BYTES + STEP_BYTES * N + held + max(work, summary_work) + (held if not streamed else 0) // 2
     limit = available_memory() if memory_limit is None else int(memory_limit)
     return OutputPlan(P, N, C, int(draws), thin, kept, prior, steps_on, per_draw, groups, int(peak), bool(streamed),
-                      limit, int(block))
+                      limit, int(block), memory_limit is not None)
 
 
 def _size(n: float) -> str:
@@ -207,7 +208,7 @@ def format_plan(plan: OutputPlan) -> str:
             f"{plan.prior_draws} prior draws; posterior {_size(g['posterior'])}, log_likelihood "
             f"{_size(g['log_likelihood'])}, prior {_size(g['prior'])}, {steps}, float32\n"
             f"memory: about {_size(plan.peak_bytes)} at peak of {_size(plan.limit_bytes)} "
-            f"{'allowed' if 'COADAPT_MEMORY_LIMIT' in os.environ else 'available'}"
+            f"{'allowed' if plan.limited or 'COADAPT_MEMORY_LIMIT' in os.environ else 'available'}"
             f"{'; participant groups written to the file in blocks of ' + str(plan.block) + ' draws' if plan.streamed else ''}")
 
 
@@ -226,7 +227,7 @@ def check_plan(plan: OutputPlan, spell=None) -> None:
       >>> check_plan(plan)  # doctest: +ELLIPSIS
       Traceback (most recent call last):
       ...
-      coadapt.inference.output.OutputTooLarge: the fit's output needs about ... GB of memory and 8.0 GB is available ...
+      coadapt.inference.output.OutputTooLarge: the fit's output needs about ... GB of memory and 8.0 GB is allowed ...
     """
     if plan.peak_bytes <= plan.limit_bytes:
         return
@@ -248,41 +249,10 @@ def check_plan(plan: OutputPlan, spell=None) -> None:
         hints.append(f"the logs ({plan.steps:,} steps), Python and JAX alone need about {_size(fixed)}: "
                      "fit a subset of the participants")
     raise OutputTooLarge(
-        f"the fit's output needs about {_size(plan.peak_bytes)} of memory and {_size(plan.limit_bytes)} "
-        f"{'is allowed' if 'COADAPT_MEMORY_LIMIT' in os.environ else 'is available'} "
+        f"the fit's output needs about {_size(plan.peak_bytes)} of memory and {_size(plan.limit_bytes)} is "
+        f"{'allowed' if plan.limited or 'COADAPT_MEMORY_LIMIT' in os.environ else 'available'} "
         f"({plan.participants:,} participants, {plan.chains} x {plan.kept} draws kept); nothing was sampled. "
         + ("To make it fit: " + "; ".join(hints) + "." if hints else ""))
-
-
-def count_rows(paths) -> int:
-    """Rows in log files without reading them: parquet metadata, newlines in text files.
-
-    An upper bound on the logged steps (a CSV's header and blank lines count too); for
-    `check_rows`, which refuses hopeless fits before the logs are read.
-
-    Example:
-      >>> import tempfile, os
-      >>> path = os.path.join(tempfile.mkdtemp(), "logs.csv")
-      >>> _ = open(path, "w").write("session,participant\ns1,p1\ns1,p1\n")
-      >>> count_rows(path)
-      3
-    """
-    from coadapt.logs._formats import expand_paths, suffix
-
-    files, _ = expand_paths(paths)
-    total = 0
-    for path in files:
-        try:
-            if suffix(path) == ".parquet":
-                import pyarrow.parquet as pq
-
-                total += pq.ParquetFile(path).metadata.num_rows
-            else:
-                with open(path, "rb") as f:
-                    total += sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 24), b""))
-        except Exception:  # noqa: BLE001 - unreadable files are the reader's to explain
-            continue
-    return total
 
 
 def check_rows(rows: int, memory_limit=None) -> None:
@@ -299,8 +269,9 @@ def check_rows(rows: int, memory_limit=None) -> None:
     if need > limit:
         raise OutputTooLarge(
             f"{int(rows):,} logged steps need about {_size(need)} of memory to read and fit (about {STEP_BYTES} bytes "
-            f"a step: the logs, the model's features, the observed and constant groups) and {_size(limit)} "
-            f"{'is allowed' if 'COADAPT_MEMORY_LIMIT' in os.environ else 'is available'}; nothing was read. "
+            f"a step: the logs, the model's features, the observed and constant groups) and "
+            f"{'the limit is ' + _size(limit) if memory_limit is not None or 'COADAPT_MEMORY_LIMIT' in os.environ else _size(limit) + ' is available'}; "
+            "nothing was read. "
             "Fit a subset of the participants, or on a machine with more memory.")
 
 

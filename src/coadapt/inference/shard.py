@@ -66,8 +66,8 @@ def shard_data(data, fields: tuple, mesh: Mesh):
       ...     rows: jnp.ndarray
       ...     scale: jnp.ndarray
       >>> d = shard_data(D(jnp.zeros((8, 2)), jnp.ones(3)), ("rows",), data_mesh())
-      >>> d.rows.sharding.spec, d.scale.sharding.spec
-      (PartitionSpec('data',), PartitionSpec())
+      >>> d.rows.sharding.spec == PartitionSpec("data"), d.scale.sharding.spec == PartitionSpec()
+      (True, True)
     """
     size = mesh.devices.size
     replicated = NamedSharding(mesh, PartitionSpec())

@@ -20,7 +20,7 @@ from coadapt.logs.fast import fast_read
 from coadapt.logs.sessions import Sessions
 from coadapt.logs.validate import LogError, Record, cell_text, check, parse_integer, require_task
 
-__all__ = ["read_logs", "write_logs"]
+__all__ = ["count_rows", "read_logs", "write_logs"]
 
 
 def read_logs(paths, task) -> Sessions:
@@ -269,3 +269,34 @@ def _write_parquet(f, columns: dict) -> None:
         else:
             arrays[name] = pa.array(values, type=pa.string())
     pq.write_table(pa.table(arrays), f)
+
+
+def count_rows(paths) -> int:
+    """Rows in log files without reading them: parquet metadata, newlines in text files.
+
+    An upper bound on the logged steps (a CSV's header and blank lines count too), for
+    refusing before reading logs too large to fit (`coadapt.inference.output.check_rows`).
+    Files that cannot be read count 0: `read_logs` explains them.
+
+    Example:
+      >>> import tempfile, os
+      >>> path = os.path.join(tempfile.mkdtemp(), "logs.csv")
+      >>> with open(path, "w") as f:
+      ...     _ = f.write("session,participant\\ns1,p1\\ns1,p1\\n")
+      >>> count_rows(path)
+      3
+    """
+    files, _ = _formats.expand_paths(paths)
+    total = 0
+    for path in files:
+        try:
+            if _formats.suffix(path) == ".parquet":
+                import pyarrow.parquet as pq
+
+                total += pq.ParquetFile(path).metadata.num_rows
+            else:
+                with open(path, "rb") as f:
+                    total += sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 24), b""))
+        except Exception:  # noqa: BLE001 - unreadable files are the reader's to explain
+            continue
+    return total
