@@ -178,7 +178,7 @@ def scale(sizes, workdir, json_path):
         logs = os.path.join(work, f"p{n}.parquet")
         if not os.path.exists(logs):
             t = time.perf_counter()
-            seconds, rss, rc, err = _process([exe, "--quiet", "simulate", "--participants", str(n), "--sessions", "3",
+            seconds, rss, rc, err = _process([exe, "simulate", "--quiet", "--participants", str(n), "--sessions", "3",
                                               "--out", logs, os.path.join(work, "sim.err")])
             assert rc == 0, err
             print(f"simulated {n:,} participants x 3 sessions in {seconds:.0f} s", file=sys.stderr)
