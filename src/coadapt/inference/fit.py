@@ -378,6 +378,8 @@ def _checked(idata, spec, method, progress=False):
 
 def _sample(spec, data, opts, run, key, progress):
     """Run the sampler on the model's latent sites (none left: the "exact" path)."""
+    if spec.sampler_data is not None:
+        data = spec.sampler_data(data, **opts)
     arrays, static = split_static(data)
     model = spec.numpyro_model
     model_opts = spec.model_options(opts)

@@ -101,6 +101,12 @@ def numpyro_model(data: BamData, *, alpha_prior="hierarchical", eps=None, alpha_
         bm.bam_steps(data.steps, data.steps.human_action, alpha_prior=alpha_prior, eps=eps)
 
 
+def sampler_data(data: BamData, *, collapse=True, **_) -> BamData:
+    """What the collapsed model reads: the count rows (not the per-step features, 0.3 GB per
+    million participants, which every NUTS chunk would otherwise copy to every device)."""
+    return data._replace(steps=None, participant_indep=None, class_counts=None) if collapse else data
+
+
 def _eps_draws(draws, eps, num):
     return draws["eps"] if eps is None else jnp.full((num,), float(eps), jnp.float32)
 
@@ -247,4 +253,5 @@ BAM = HumanModel(
     check=check,
     describe=describe,
     sharded_fields=("counts.rows", "counts.multiplicity"),
+    sampler_data=sampler_data,
 )

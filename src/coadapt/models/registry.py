@@ -99,6 +99,10 @@ class HumanModel(NamedTuple):
       participant_values: optional ``options -> int``: participant-indexed posterior values
         per participant and draw, for the fit's output plan (default: one per
         participant site).
+      sampler_data: optional ``(data, **options) -> data``: the part of the features the
+        numpyro model reads (default: all of them). The sampler's compiled chunks take it as
+        an argument at every call, copied to every device when chains run in parallel, so
+        per-step arrays the model does not read are better left out.
       sharded_fields: dotted paths into the features whose arrays ``fit(..., shard=True)``
         splits along their first axis over the devices (`coadapt.inference.shard`): the
         unique count rows the log-density sums over.
@@ -125,6 +129,7 @@ class HumanModel(NamedTuple):
     headline: tuple = ()
     participant_values: Callable[[dict], int] | None = None
     sharded_fields: tuple = ()
+    sampler_data: Callable[..., Any] | None = None
 
     def option(self, name: str) -> Option:
         for opt in self.options:
