@@ -4,6 +4,10 @@ import os
 import zlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# No test reads or writes the user's persistent compilation cache: the command line turns it on
+# in-process, and two xdist workers sharing one cache folder crashed XLA (a segfault while
+# compiling, in 2 of 4 full runs and in CI). Tests of the cache give it a folder explicitly.
+os.environ["COADAPT_CACHE_DIR"] = "off"
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
 import jax  # noqa: E402

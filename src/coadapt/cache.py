@@ -57,7 +57,13 @@ def enable_compilation_cache(path=None, min_compile_seconds: float = 0.0) -> Pat
 
 
 def disable_compilation_cache() -> None:
-    """Stop using the persistent cache in this process."""
+    """Stop using the persistent cache in this process.
+
+    JAX opens its cache once per process; resetting it makes the next compilation look at the
+    (now unset) folder again instead of the one already opened.
+    """
     import jax
+    from jax.experimental.compilation_cache import compilation_cache
 
     jax.config.update("jax_compilation_cache_dir", None)
+    compilation_cache.reset_cache()
