@@ -187,7 +187,8 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
                                "exact": "independent draws from the exact posterior"}[draws_.method],
              **described.get("attrs", {})}
     if draws_.method == "nuts":
-        attrs.update(warmup=int(run["warmup"]), target_accept_prob=float(run["target_accept_prob"]))
+        attrs.update(warmup=int(run["warmup"]), target_accept_prob=float(run["target_accept_prob"]),
+                     sampler_precision=draws_.precision)
     if draws_.method == "svi":
         attrs.update(svi_steps=int(run["svi_steps"]), learning_rate=float(run["learning_rate"]))
     if step > 1:

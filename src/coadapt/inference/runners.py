@@ -12,6 +12,8 @@ Both runners return a `Draws` of plain numpy arrays with leading ``[chain, draw]
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import sys
 import time
@@ -42,12 +44,14 @@ class Draws(NamedTuple):
         ``energy``, ``acceptance_rate``, ``n_steps``, ``tree_depth``, ``step_size``).
       losses: ``[steps]`` SVI loss trace, the negative ELBO (empty for NUTS).
       method: ``"nuts"``, ``"svi"`` or ``"exact"``.
+      precision: the floating type the sampler ran in (``"float32"`` or ``"float64"``).
     """
 
     samples: dict
     stats: dict
     losses: np.ndarray
     method: str
+    precision: str = "float32"
 
 
 # --- data with a static part ----------------------------------------------------------------
@@ -170,8 +174,13 @@ class _NutsProgram:
             return jax.lax.scan(step, state, None, length=length)
 
         if method == "parallel":
-            self.init = jax.pmap(init_one, in_axes=(0, None, 0))
-            self.chunk = jax.pmap(chunk_one, in_axes=(0, None, None), static_broadcasted_argnums=(2,))
+            # in_axes spelled out per data leaf: JAX 0.10's pmap mis-broadcasts a bare None over a
+            # list of two or more arrays (it splits them over the devices)
+            init_p = functools.lru_cache(lambda n: jax.pmap(init_one, in_axes=(0, (None,) * n, 0)))
+            chunk_p = functools.lru_cache(lambda n: jax.pmap(chunk_one, in_axes=(0, (None,) * n, None),
+                                                             static_broadcasted_argnums=(2,)))
+            self.init = lambda keys, arrays, given: init_p(len(arrays))(keys, tuple(arrays), given)
+            self.chunk = lambda state, arrays, length: chunk_p(len(arrays))(state, tuple(arrays), length)
         else:
             self.init = jax.jit(jax.vmap(init_one, in_axes=(0, None, 0)))
             self.chunk = jax.jit(jax.vmap(chunk_one, in_axes=(0, None, None)), static_argnums=(2,))
@@ -218,9 +227,36 @@ def num_programs() -> int:
     return len(_PROGRAMS)
 
 
+PRECISIONS = ("auto", "float32", "float64")
+
+X64_LOG_DENSITY = 1.5e5
+"""The magnitude of the log density past which ``precision="auto"`` samples in float64.
+
+A float32 log density of magnitude ``|U|`` carries rounding noise of about ``3e-7 |U|``
+(measured on BAM's collapsed model: sd 3.9 at ``|U| = 1.2e7``, a million participants).
+NUTS accepts on energy differences, so that noise shrinks the adapted step size to nothing
+and every tree runs to its maximum depth; at 1.5e5 it is about 0.05, well below the energy
+errors of a good trajectory."""
+
+
+def needs_float64(potential_energy) -> bool:
+    """Whether a float32 log density of this size is too coarse for NUTS (see `X64_LOG_DENSITY`).
+
+    Example:
+      >>> needs_float64(-1.2e4), needs_float64([-3.0e5, -2.9e5])
+      (False, True)
+    """
+    value = np.max(np.abs(np.asarray(potential_energy, np.float64)))
+    return bool(np.isfinite(value) and value > X64_LOG_DENSITY)
+
+
+def _float64(tree):
+    return jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
 def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, draws: int = 1000, warmup: int = 1000,
              progress: bool = True, target_accept_prob: float = 0.8, dense_mass: bool = False, max_tree_depth: int = 10,
-             label: str = "nuts", init_params: dict | None = None) -> Draws:
+             label: str = "nuts", init_params: dict | None = None, precision: str = "auto") -> Draws:
     """NUTS with ``chains`` chains on ``model(data, **options)``, in parallel across devices where there are enough.
 
     Args:
@@ -230,6 +266,10 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
       options: hashable keyword arguments of the model.
       init_params: optional starting points, site -> ``[chains, ...]`` in numpyro's
         unconstrained space (default: the prior mean, jittered per chain).
+      precision: ``"float32"``, ``"float64"``, or ``"auto"``: float32 unless the log density at
+        the starting points is too large for float32 rounding (`needs_float64`: a sum over
+        hundreds of thousands of participants), then float64 for the whole run. The draws are
+        returned as float32 either way, the statistics as float64.
 
     Example:
       >>> import jax, numpyro, numpyro.distributions as dist
@@ -239,22 +279,47 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
       >>> d.samples["x"].shape, d.stats["energy"].shape
       ((2, 50), (2, 50))
     """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision={precision!r}: expected one of {', '.join(PRECISIONS)}")
     arrays, static = split_static(data)
     opts = freeze(options)
     # data sharded over devices (`coadapt.inference.shard`): the chains run vectorised on the mesh
     method = "vectorized" if is_sharded(arrays) else chain_method(chains)
     settings = dict(chains=chains, warmup=warmup, method=method, target_accept_prob=float(target_accept_prob),
                     dense_mass=bool(dense_mass), max_tree_depth=int(max_tree_depth))
-    prog = _program(lambda: _NutsProgram(model, static, opts, **settings),
-                    ("nuts", model, static, opts, tuple(sorted(settings.items()))))
     keys = jax.random.split(key, chains)
     given = None if init_params is None else {k: jnp.asarray(v) for k, v in init_params.items()}
     if given is not None and any(np.shape(v)[0] != chains for v in given.values()):
         raise InputError(f"init_params: every site needs a leading axis of {chains} chains")
-    state, valid = prog.init(keys, arrays, given)
-    if not bool(np.all(np.asarray(valid))):
-        raise InputError("NUTS found no initial values with a finite log density and gradient: the data may be "
-                         "impossible under the model (an action of probability zero?)")
+    wide = precision == "float64" or bool(jax.config.jax_enable_x64)
+
+    def start():
+        prog = _program(lambda: _NutsProgram(model, static, opts, **settings),
+                        ("nuts", model, static, opts, tuple(sorted(settings.items())), wide))
+        state, valid = prog.init(keys, arrays, given)
+        if not bool(np.all(np.asarray(valid))):
+            raise InputError("NUTS found no initial values with a finite log density and gradient: the data may be "
+                             "impossible under the model (an action of probability zero?)")
+        return prog, state
+
+    if not wide:
+        prog, state = start()
+        if precision == "auto" and needs_float64(state.potential_energy):
+            if progress:
+                print(f"{label}: the log density is about {float(np.max(np.abs(state.potential_energy))):.3g}, too "
+                      "large for float32 rounding; sampling in float64", file=sys.stderr, flush=True)
+            wide = True
+    with jax.enable_x64(True) if wide else contextlib.nullcontext():
+        if wide:
+            arrays, given = _float64(arrays), _float64(given)
+            prog, state = start()
+        z, stats = _nuts_chunks(prog, state, arrays, chains, warmup, draws, label, progress)
+    if wide and not jax.config.jax_enable_x64:  # float64 only inside the sampler: the rest of the fit sees float32
+        z = {k: v.astype(np.float32) if v.dtype == np.float64 else v for k, v in z.items()}
+    return Draws(z, stats, np.zeros(0), "nuts", "float64" if wide else "float32")
+
+
+def _nuts_chunks(prog, state, arrays, chains, warmup, draws, label, progress):
     size = chunk_size(warmup, draws)
     bar = Progress(label, warmup + draws, progress)
     collected = []
@@ -284,7 +349,7 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
         "tree_depth": (np.floor(np.log2(np.maximum(num_steps, 1))) + 1).astype(np.int64),
         "step_size": cat(6).astype(np.float64),
     }
-    return Draws(z, stats, np.zeros(0), "nuts")
+    return z, stats
 
 
 # --- SVI ------------------------------------------------------------------------------------------
