@@ -45,3 +45,24 @@ def test_small_log_densities_stay_in_float32(rng):
 def test_the_threshold_is_where_float32_noise_reaches_a_twentieth():
     assert not needs_float64(X64_LOG_DENSITY) and needs_float64(-1.01 * X64_LOG_DENSITY)
     assert not needs_float64(np.nan)
+
+
+def test_fit_records_the_precision_and_refuses_it_for_svi(key):
+    import pytest
+
+    from coadapt.errors import InputError
+    from coadapt.inference import fit, settings
+    from coadapt.models import bam
+    from coadapt.robots import fixed_robot
+    from coadapt.tasks import simulate, table_carrying
+
+    task = table_carrying()
+    params = bam.Params.create(alpha=[0.2, 0.5, 0.8], eps=0.05)
+    logs, _ = simulate(task, fixed_robot(task), bam.human_policy(task, 3), params, key, 3)
+    post = fit(logs, task, chains=2, draws=200, warmup=200, precision="float64", progress=False, prior_draws=0)
+    assert post.posterior.attrs["sampler_precision"] == "float64"
+    assert post.posterior["alpha_mean"].dtype == np.float32 and not jax.config.jax_enable_x64
+    with pytest.raises(InputError, match="MCMC-only"):
+        settings("svi", precision="float64")
+    with pytest.raises(InputError, match="precision='half'"):
+        settings("nuts", precision="half")

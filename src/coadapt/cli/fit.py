@@ -14,7 +14,7 @@ import warnings
 from coadapt.cli._common import UsageError, log as _log, read_logs as _read_logs, task_of as _task
 
 SHOWN_PARTICIPANTS = 30
-SPELLING = {"chains": "--chains", "warmup": "--warmup", "target_accept_prob": "--target-accept",
+SPELLING = {"chains": "--chains", "warmup": "--warmup", "target_accept_prob": "--target-accept", "precision": "--precision",
             "svi_steps": "--svi-steps", "learning_rate": "--learning-rate"}
 
 
@@ -53,6 +53,9 @@ def _sampler_arguments(p) -> None:
                    help="posterior draws: per chain for NUTS (default 1000), from the guide for SVI (default 4000)")
     g.add_argument("--warmup", type=int, default=None, help="NUTS warmup iterations per chain (default 1000)")
     g.add_argument("--target-accept", type=float, default=None, help="NUTS step-size target (default 0.8)")
+    g.add_argument("--precision", choices=["auto", "float32", "float64"], default=None,
+                   help="NUTS floating type (default auto: float64 when the log density is too large for float32, "
+                        "as past about 100,000 participants)")
     g.add_argument("--svi-steps", type=int, default=None, help="SVI optimisation steps (default 3000)")
     g.add_argument("--learning-rate", type=float, default=None, help="SVI peak learning rate (default 0.05)")
     o = p.add_argument_group("output (planned before sampling; see docs/scale.md)")
@@ -104,7 +107,7 @@ def cmd_fit(args) -> int:
     if args.summary and not args.summary.endswith(".json"):
         raise UsageError(f"--summary {args.summary!r}: the summary is written as JSON, use a .json name")
     sampler = dict(chains=args.chains, draws=args.draws, warmup=args.warmup, target_accept_prob=args.target_accept,
-                   svi_steps=args.svi_steps, learning_rate=args.learning_rate)
+                   precision=args.precision, svi_steps=args.svi_steps, learning_rate=args.learning_rate)
     options = {opt.name: getattr(args, f"opt_{opt.name}") for opt in spec.options
                if opt.cli and getattr(args, f"opt_{opt.name}") is not None}
     try:

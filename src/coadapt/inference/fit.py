@@ -25,15 +25,16 @@ from coadapt.errors import ConvergenceWarning, InputError
 from coadapt.inference import idata as idata_mod
 from coadapt.inference import output
 from coadapt.inference import shard as shard_mod
-from coadapt.inference.runners import Draws, Progress, latent_site_names, run_nuts, run_svi
+from coadapt.inference.runners import PRECISIONS, Draws, Progress, latent_site_names, run_nuts, run_svi
 from coadapt.pytrees import join_static, split_static
 from coadapt.inference.summary import convergence, remember, summary
 from coadapt.models.registry import get_model
 
 METHODS = ("nuts", "svi")
-MCMC_ONLY = ("chains", "warmup", "target_accept_prob")
+MCMC_ONLY = ("chains", "warmup", "target_accept_prob", "precision")
 SVI_ONLY = ("svi_steps", "learning_rate")
-DEFAULTS = {"chains": 4, "warmup": 1000, "target_accept_prob": 0.8, "svi_steps": 3000, "learning_rate": 0.05}
+DEFAULTS = {"chains": 4, "warmup": 1000, "target_accept_prob": 0.8, "precision": "auto", "svi_steps": 3000,
+            "learning_rate": 0.05}
 
 
 def _positive_int(name, value):
@@ -42,12 +43,14 @@ def _positive_int(name, value):
     return int(value)
 
 
-def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, target_accept_prob=None, svi_steps=None,
-             learning_rate=None, spell=None) -> dict:
+def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, target_accept_prob=None, precision=None,
+             svi_steps=None, learning_rate=None, spell=None) -> dict:
     """The sampler settings, checked: MCMC-only options are refused for SVI and the reverse.
 
     ``draws`` is the number of posterior draws per chain for NUTS (default 1000) and the
-    number of draws from the fitted guide for SVI (default 4000). ``spell`` maps option names
+    number of draws from the fitted guide for SVI (default 4000). ``precision`` is NUTS'
+    floating type (`coadapt.inference.runners.run_nuts`: ``"auto"``, the default, samples in
+    float64 when the log density is too large for float32 rounding). ``spell`` maps option names
     to the caller's spelling in messages (the command line's ``--svi-steps``).
 
     Example:
@@ -56,8 +59,8 @@ def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, targ
     """
     if method not in METHODS:
         raise InputError(f"method={method!r}: expected one of {', '.join(METHODS)}")
-    given = {"chains": chains, "warmup": warmup, "target_accept_prob": target_accept_prob, "svi_steps": svi_steps,
-             "learning_rate": learning_rate}
+    given = {"chains": chains, "warmup": warmup, "target_accept_prob": target_accept_prob, "precision": precision,
+             "svi_steps": svi_steps, "learning_rate": learning_rate}
     spell = spell or {}
     wrong = [spell.get(name, name) for name in (MCMC_ONLY if method == "svi" else SVI_ONLY) if given[name] is not None]
     if wrong:
@@ -73,6 +76,8 @@ def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, targ
         raise InputError(f"warmup={out['warmup']!r}: a non-negative integer expected")
     if "target_accept_prob" in out and not 0 < out["target_accept_prob"] < 1:
         raise InputError(f"target_accept_prob={out['target_accept_prob']!r}: must lie in (0, 1)")
+    if "precision" in out and out["precision"] not in PRECISIONS:
+        raise InputError(f"precision={out['precision']!r}: expected one of {', '.join(PRECISIONS)}")
     if "learning_rate" in out and not out["learning_rate"] > 0:
         raise InputError(f"learning_rate={out['learning_rate']!r}: must be positive")
     out["method"] = method
@@ -80,7 +85,7 @@ def settings(method: str = "nuts", *, chains=None, draws=None, warmup=None, targ
 
 
 def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None, draws=None, warmup=None,
-        target_accept_prob=None, svi_steps=None, learning_rate=None, seed: int = 0, progress: bool = True,
+        target_accept_prob=None, precision=None, svi_steps=None, learning_rate=None, seed: int = 0, progress: bool = True,
         step_log_likelihood="auto", prior_draws="auto", thin="auto", out=None, memory_limit=None, spell=None,
         shard: bool = False, **options):
     """Fit the human model registered as ``model`` to ``sessions`` of ``task``.
@@ -90,7 +95,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
       task: the `Task` the logs are of.
       model: a registered name (`coadapt.models.model_names`).
       method: ``"nuts"`` or ``"svi"``; chains, draws, warmup, target_accept_prob,
-        svi_steps, learning_rate: see `settings` (MCMC-only and SVI-only options are refused
+        precision, svi_steps, learning_rate: see `settings` (MCMC-only and SVI-only options are refused
         for the other method).
       seed: the one seed every random step derives from.
       progress: one progress bar (plain lines when stderr is not a terminal), and the
@@ -140,7 +145,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     """
     spec = get_model(model)
     run = settings(method, chains=chains, draws=draws, warmup=warmup, target_accept_prob=target_accept_prob,
-                   svi_steps=svi_steps, learning_rate=learning_rate)
+                   precision=precision, svi_steps=svi_steps, learning_rate=learning_rate)
     opts = spec.resolve(options)
     if out is not None and not str(out).endswith(".nc"):
         raise InputError(f"out={str(out)!r}: the posterior is written as netCDF, use a .nc name")
@@ -393,7 +398,8 @@ def _sample(spec, data, opts, run, key, progress):
         init = spec.init(init_seed, data, run.get("chains", 1), **opts)
     if run["method"] == "nuts":
         return run_nuts(model, key, data, options=model_opts, chains=run["chains"], draws=run["draws"], warmup=run["warmup"],
-                        progress=progress, target_accept_prob=run["target_accept_prob"], label=label, init_params=init)
+                        progress=progress, target_accept_prob=run["target_accept_prob"], label=label, init_params=init,
+                        precision=run["precision"])
     return run_svi(model, key, data, options=model_opts, steps=run["svi_steps"], learning_rate=run["learning_rate"],
                    draws=run["draws"], progress=progress, label=label,
                    init_params=None if init is None else {k: v[0] for k, v in init.items()})
