@@ -133,6 +133,14 @@ def numpyro_model(data: HabitData, *, eta_prior="hierarchical", rationality="eps
                        rationality=rationality, eps=eps, beta=beta)
 
 
+def sampler_data(data: HabitData, *, collapse=True, **_) -> HabitData:
+    """What the collapsed model reads: the rows and nodes (not the per-step indices and the
+    ``[P, X, H]`` habits, which every NUTS chunk would otherwise take as arguments)."""
+    if not collapse:
+        return data
+    return data._replace(step_row=None, step_session=None, step_t=None, habit=None, q_h=None)
+
+
 def _theta(draws, rationality, eps, beta, num):
     name, fixed = ("eps", eps) if rationality == "eps" else ("beta", beta)
     return draws[name] if fixed is None else jnp.full((num,), float(fixed), jnp.float32)
@@ -280,6 +288,7 @@ HABIT = HumanModel(
     log_likelihood=log_likelihood,
     participant_sites=("eta",),
     sharded_fields=("rows",),
+    sampler_data=sampler_data,
     options=OPTIONS,
     human_policy=human_policy,
     complete=complete,
