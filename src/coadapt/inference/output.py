@@ -20,9 +20,9 @@ make it fit.
 
 The participant groups are then computed a block of draws at a time (`blocks`, at most
 `BLOCK_BYTES` per block) by the model's own ``complete`` and ``log_likelihood`` hooks, and
-each block is stored at once: into NumPy arrays for an in-memory fit, or straight into the
-netCDF file (`NetcdfWriter`, HDF5 chunks) when `fit` is given ``out=``, so peak memory does
-not grow with the output. Values are stored as float32.
+each block is stored at once: into NumPy arrays for an in-memory fit (`MemoryStore`), or
+straight into the netCDF file (`FileStore` over a `NetcdfWriter`, HDF5 chunks) when `fit` is
+given ``out=``, so peak memory does not grow with the output. Values are stored as float32.
 
 Letters: C chains, D kept draws per chain, P participants, N logged steps, B draws per block.
 """
@@ -36,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from coadapt.errors import InputError
+from coadapt.inference import idata as idata_mod
 
 PARTICIPANT_VALUES = 2e8  # participant-indexed values kept by "auto" thinning (per variable)
 PRIOR_VALUES = 2e7  # participant-indexed prior values kept by "auto" prior draws
@@ -354,3 +355,96 @@ def write_rows(target, start: int, values, kept: int) -> None:
         n = min(kept - draw, len(values) - i)
         target[chain, draw:draw + n] = values[i:i + n]
         i += n
+
+
+class MemoryStore:
+    """Blocks of a fit's draws into NumPy arrays ``[C, D, ...]`` (participant-indexed ones as float32).
+
+    ``put(start, part, ll, steps_ll, big, kept)`` stores the block of flat draws starting at
+    ``start`` (`write_rows` places it across chains); ``big(name)`` says which variables are
+    participant-indexed.
+    """
+
+    def __init__(self, shape):
+        self.shape, self.arrays, self.ll, self.steps_ll = shape, {}, None, None
+
+    def _target(self, current, values, dtype=None):
+        if current is None:
+            current = np.empty(self.shape + values.shape[1:], dtype or values.dtype)
+        return current
+
+    def put(self, start, part, ll, steps_ll, big, kept):
+        for name, v in part.items():
+            self.arrays[name] = self._target(self.arrays.get(name), v, np.float32 if big(name) else None)
+            write_rows(self.arrays[name], start, v, kept)
+        self.ll = self._target(self.ll, ll, np.float32)
+        write_rows(self.ll, start, ll, kept)
+        if steps_ll is not None:
+            self.steps_ll = self._target(self.steps_ll, steps_ll, np.float32)
+            write_rows(self.steps_ll, start, steps_ll, kept)
+
+
+class FileStore(MemoryStore):
+    """Participant-indexed blocks straight into the netCDF file of a `NetcdfWriter`; the rest in
+    memory until `finish`, which writes the small groups through `coadapt.inference.idata.build`."""
+
+    def __init__(self, writer, shape, participant_ids, described, spec, attrs):
+        super().__init__(shape)
+        self.writer, self.spec, self.described = writer, spec, described
+        self.attrs = idata_mod.clean_attrs(attrs)
+        self.coords = {"chain": np.arange(shape[0]), "draw": np.arange(shape[1]),
+                       "participant": np.asarray(participant_ids).astype(str), **(described.get("coords") or {})}
+        self.dims = dict(described.get("dims") or {})
+        self.files = {}
+        self._skeletons = set()
+
+    def _skeleton(self, group, extra_dims=()):
+        if group in self._skeletons:
+            return
+        import xarray as xr
+
+        names = ("chain", "draw", "participant") + tuple(d for d in extra_dims if d in self.coords)
+        self.writer.dataset(group, xr.Dataset(coords={d: self.coords[d] for d in dict.fromkeys(names)}, attrs=self.attrs))
+        self._skeletons.add(group)
+
+    def _file_var(self, group, name, dims, values):
+        if (group, name) not in self.files:
+            self._skeleton(group, dims)
+            self.writer.variable(group, name, ("chain", "draw") + tuple(dims), self.shape + values.shape[1:])
+            self.files[(group, name)] = dims
+        return self.writer.lookup(group, name)  # a fresh handle: writing a skeleton reopens the file
+
+    def put(self, start, part, ll, steps_ll, big, kept):
+        for name, v in part.items():
+            if big(name):
+                dims = ["participant"] if name in self.spec.participant_sites else self.dims[name]
+                write_rows(self._file_var("posterior", name, dims, v), start, v.astype(np.float32), kept)
+            else:
+                self.arrays[name] = self._target(self.arrays.get(name), v)
+                write_rows(self.arrays[name], start, v, kept)
+        obs = self.spec.observation
+        write_rows(self._file_var("log_likelihood", obs, ["participant"], ll), start, ll.astype(np.float32), kept)
+        if steps_ll is not None:
+            self.coords.setdefault("step", np.arange(steps_ll.shape[1]))
+            write_rows(self._file_var("log_likelihood_steps", obs, ["step"], steps_ll), start,
+                              steps_ll.astype(np.float32), kept)
+
+    def finish(self, prior, stats, losses):
+        """The population variables, then the small groups, through the same builder as in memory."""
+        writer = self.writer
+        big_names = {name for (group, name) in self.files if group == "posterior"}
+        for name, v in self.arrays.items():
+            dims = ["participant"] if name in self.spec.participant_sites else self.dims.get(name, [])
+            dims = list(dims) or [f"{name}_dim_{i}" for i in range(v.ndim - 2)]
+            var = writer.variable("posterior", name, ("chain", "draw") + tuple(dims), v.shape, v.dtype)
+            var[...] = v
+        names = set(self.arrays) | big_names
+        prior = {k: v for k, v in (prior or {}).items() if k in names} or None
+        small = idata_mod.build(
+            {}, participant_ids=self.coords["participant"], participant_sites=self.spec.participant_sites, prior=prior,
+            obs_name=self.spec.observation, sample_stats=stats, observed=self.described.get("observed"),
+            constant=self.described.get("constant"), coords=self.described.get("coords"), dims=self.described.get("dims"),
+            losses=losses, attrs=self.attrs)
+        for group in small.groups():
+            writer.dataset(group, small[group])
+        writer.close_file()
