@@ -435,3 +435,18 @@ def test_chunked_and_sharded_sweeps_agree_with_plain_ones():
     for kw in (dict(chunks=2), dict(devices="all"), dict(memory_budget=20), dict(memory_budget=1000)):  # one-stage; two-stage in blocks
         other = solve(small, resolution=8, method="grid", progress=False, tol=1e-6, **kw)
         np.testing.assert_allclose(np.asarray(other.upper), np.asarray(plain.upper), atol=1e-5)
+
+
+def test_grid_points_are_every_composition_even_for_many_hidden_values():
+    import itertools
+
+    from coadapt.planning.grid import grid_points
+
+    for y, m in ((1, 3), (3, 4), (4, 5), (5, 1)):
+        brute = sorted(c for c in itertools.product(range(m + 1), repeat=y) if sum(c) == m)
+        assert sorted(map(tuple, np.rint(grid_points(y, m) * m).astype(int))) == brute
+    # Hallway's 60 hidden values: the 60 vertices at once (filtering 2^60 tuples never finished);
+    # Hallway2's 92 at resolution 2, past the int64 range of the binomial table
+    assert sorted(map(tuple, grid_points(60, 1))) == sorted(map(tuple, np.eye(60)))
+    points = grid_points(92, 2)
+    assert points.shape == (4278, 92) and len({tuple(p) for p in points}) == 4278

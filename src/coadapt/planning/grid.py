@@ -29,8 +29,10 @@ def num_grid_points(num_hidden: int, resolution: int) -> int:
 
 
 def _binomials(num_hidden: int, resolution: int) -> np.ndarray:
+    # the ranks read only C(c, j) with c - j < M, at most the number of grid points; the other
+    # entries (C(93, 46) ~ 1e27 at 92 hidden values) are capped to fit int64
     n = resolution + num_hidden
-    return np.array([[comb(i, j) for j in range(num_hidden + 1)] for i in range(n + 1)], np.int64)
+    return np.array([[min(comb(i, j), 2**62) for j in range(num_hidden + 1)] for i in range(n + 1)], np.int64)
 
 
 def _rank_z(z, binom):
@@ -56,8 +58,11 @@ def grid_points(num_hidden: int, resolution: int) -> np.ndarray:
       [[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]]
     """
     y, m = num_hidden, resolution
-    comps = [c for c in itertools.product(range(m + 1), repeat=y) if sum(c) == m]
-    v = np.array(comps, np.int64).reshape(-1, y)
+    # stars and bars: the y - 1 bar positions among m + y - 1 slots give each composition of m
+    # once (C(m + y - 1, y - 1) of them; filtering all (m + 1)^y tuples never ends at y = 60)
+    bars = np.array(list(itertools.combinations(range(m + y - 1), y - 1)), np.int64).reshape(comb(m + y - 1, y - 1), y - 1)
+    edges = np.concatenate([np.full((len(bars), 1), -1), bars, np.full((len(bars), 1), m + y - 1)], axis=1)
+    v = np.diff(edges, axis=1) - 1
     z = np.cumsum(v[:, ::-1], axis=1)[:, ::-1]
     rank = np.asarray(_rank_z(jnp.asarray(z), jnp.asarray(_binomials(y, m))))
     out = np.empty_like(v)
