@@ -450,3 +450,18 @@ def test_grid_points_are_every_composition_even_for_many_hidden_values():
     assert sorted(map(tuple, grid_points(60, 1))) == sorted(map(tuple, np.eye(60)))
     points = grid_points(92, 2)
     assert points.shape == (4278, 92) and len({tuple(p) for p in points}) == 4278
+
+
+def test_a_time_limited_evaluation_equals_the_full_one_and_stops_past_its_limit():
+    from coadapt.planning.builders import tiger_momdp
+    from coadapt.planning.evaluate import FIRST_BATCH, evaluate_policy
+    from coadapt.planning.policy import qmdp_policy
+
+    m = tiger_momdp()
+    pol = qmdp_policy(m)
+    key = jax.random.PRNGKey(3)
+    full = evaluate_policy(m, pol, key, 1000)
+    batched = evaluate_policy(m, pol, key, 1000, time_limit=1e9)
+    assert batched.episodes == full.episodes == 1000 and abs(batched.mean - full.mean) < 1e-9
+    cut = evaluate_policy(m, pol, key, 1000, time_limit=0.0)   # stops after the first batch
+    assert cut.episodes == FIRST_BATCH and np.isfinite(cut.mean) and cut.ci95[1] - cut.ci95[0] > full.ci95[1] - full.ci95[0]

@@ -23,6 +23,8 @@ DEFAULT_K = 3
 DEFAULT_EPS = 0.05
 FORMATS = {"pomdpx": ".pomdpx", "pomdp": ".pomdp"}  # --format: the --out extension it needs
 POLICY_SUFFIX = ".npz"
+EVALUATION_SECONDS = 20.0
+"""Simulation of a grid or point-based policy starts no new batch of episodes past this."""
 
 
 class Settings(NamedTuple):
@@ -260,7 +262,8 @@ def _policy_value(momdp, solution, args) -> dict:
         value = evaluate_exact(momdp, solution)
     else:
         policy = alpha_policy(solution, momdp) if solution.method == "point" else solution_policy(solution, momdp)
-        value = evaluate_policy(momdp, policy, jax.random.PRNGKey(args.seed), args.episodes)
+        value = evaluate_policy(momdp, policy, jax.random.PRNGKey(args.seed), args.episodes,
+                                time_limit=EVALUATION_SECONDS, progress=not args.quiet, label="coadapt solve/evaluate")
     report = {"mean": float(value.mean), "ci95": [float(value.ci95[0]), float(value.ci95[1])], "exact": value.episodes == 0}
     if value.episodes:
         report["episodes"] = int(value.episodes)
@@ -386,8 +389,9 @@ def _solve_options() -> argparse.ArgumentParser:
                       help="stop when (upper - lower) / |lower| at the initial belief is below G "
                            "(lattice and point; default: 5e-4)")
     opts.add_argument("--episodes", type=int, default=16384, metavar="N",
-                      help="episodes (>= 1) simulated to evaluate a grid policy; a lattice policy is evaluated "
-                           "exactly (default: %(default)s)")
+                      help="episodes (>= 1) simulated to evaluate a grid or point-based policy, at most: no new "
+                           f"batch starts after {EVALUATION_SECONDS:g} s; a lattice policy is evaluated exactly "
+                           "(default: %(default)s)")
     return opts
 
 

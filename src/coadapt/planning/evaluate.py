@@ -48,8 +48,8 @@ def horizon_for(momdp: MOMDP, tail: float = 1e-4) -> int:
     return int(np.ceil(np.log(tail / vmax) / np.log(float(momdp.discount))))
 
 
-@partial(jax.jit, static_argnames=("static", "num_episodes", "horizon"))
-def _simulate(m: MOMDP, policy_arrays, static, key, num_episodes: int, horizon: int):
+@partial(jax.jit, static_argnames=("static", "horizon"))
+def _simulate(m: MOMDP, policy_arrays, static, keys, horizon: int):
     policy = join_static(policy_arrays, static)
 
     def episode(key):
@@ -75,11 +75,12 @@ def _simulate(m: MOMDP, policy_arrays, static, key, num_episodes: int, horizon: 
         (_, _, _, ret, _), _ = jax.lax.scan(step, carry0, jax.random.split(key_steps, horizon))
         return ret
 
-    return jax.vmap(episode)(jax.random.split(key, num_episodes))
+    return jax.vmap(episode)(keys)
 
 
 def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096, horizon: int | None = None,
-                    tail: float = 1e-4) -> PolicyValue:
+                    tail: float = 1e-4, time_limit: float | None = None, progress: bool = False,
+                    label: str = "evaluate") -> PolicyValue:
     """The value of ``policy`` at the initial belief, by vectorised simulation.
 
     Args:
@@ -89,9 +90,15 @@ def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096,
       num_episodes: E.
       horizon: T (default: `horizon_for(momdp, tail)`).
       tail: bound on the truncated discounted tail, added to the interval.
+      time_limit: seconds after which no further batch of episodes is started (None: all
+        ``num_episodes`` in one call). Episode ``e`` always uses the ``e``-th of
+        ``split(key, num_episodes)``, so a run cut short is a prefix of the full one. A
+        policy that looks ahead over a large belief (the grid policy on 60 hidden values)
+        costs seconds an episode; without a limit 16,384 of them would run for hours.
+      progress: a line on stderr after each batch that took more than a few seconds.
 
     Returns:
-      A `PolicyValue` with a 95% interval.
+      A `PolicyValue` with a 95% interval; its ``episodes`` are those simulated.
 
     Example:
       >>> import jax
@@ -105,10 +112,46 @@ def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096,
     lo, hi = value_bounds(arrays_only(momdp))
     tail = float(momdp.discount) ** horizon * max(abs(float(lo)), abs(float(hi)))
     arrays, static = split_static(policy)  # a freshly built policy of the same shapes compiles nothing
-    returns = np.asarray(_simulate(arrays_only(momdp), arrays, static, key, int(num_episodes), horizon), np.float64)
+    keys = jax.random.split(key, int(num_episodes))
+    model = arrays_only(momdp)
+    if time_limit is None:
+        returns = np.asarray(_simulate(model, arrays, static, keys, horizon), np.float64)
+    else:
+        returns = _batched(model, arrays, static, keys, horizon, float(time_limit), progress, label)
     mean = float(returns.mean())
     se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("inf")
-    return PolicyValue(mean, (mean - 1.96 * se - tail, mean + 1.96 * se + tail), se, int(num_episodes))
+    return PolicyValue(mean, (mean - 1.96 * se - tail, mean + 1.96 * se + tail), se, int(len(returns)))
+
+
+FIRST_BATCH, BATCH = 16, 1024
+"""Episodes per call of a time-limited evaluation: a small first batch measures the cost of
+an episode (compilation included), then batches of `BATCH` where one takes under a few
+seconds. Two batch sizes: at most two compilations."""
+
+
+def _batched(model, arrays, static, keys, horizon, time_limit, progress, label):
+    import sys
+    import time
+
+    total, start, done, parts = keys.shape[0], time.perf_counter(), 0, []
+    size = min(FIRST_BATCH, total)
+    while done < total:
+        batch = keys[done:done + size]
+        if batch.shape[0] < size:  # the last batch padded to the compiled size, the padding dropped
+            batch = jnp.concatenate([batch, keys[: size - batch.shape[0]]])
+        parts.append(np.asarray(_simulate(model, arrays, static, batch, horizon), np.float64)[: total - done])
+        done += parts[-1].shape[0]
+        elapsed = time.perf_counter() - start
+        if progress and elapsed > 2.0:
+            print(f"[{label}] {done}/{total} episodes ({elapsed:.1f} s)", file=sys.stderr, flush=True)
+        if elapsed > time_limit and done < total:
+            if progress:
+                print(f"[{label}] time limit of {time_limit:g} s: the value is estimated from {done} episodes",
+                      file=sys.stderr, flush=True)
+            break
+        if size == FIRST_BATCH and elapsed / done * BATCH < 5.0:
+            size = min(BATCH, total)
+    return np.concatenate(parts)
 
 
 def _pad_states(table, tables):
