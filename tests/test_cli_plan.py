@@ -67,13 +67,14 @@ def one_line_error(capsys) -> str:
 
 @pytest.mark.slow  # end to end; the second CI step (make test-slow)
 def test_solve_tiger_json(capsys):
-    assert main(["solve", str(TIGER), "--json", "--quiet"]) == 0
+    # 4096 episodes: well inside the evaluation's time limit on a loaded machine (16,384 took 22 s at load 4)
+    assert main(["solve", str(TIGER), "--json", "--quiet", "--episodes", "4096"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report) >= {"value_initial_belief", "upper_bound", "policy_value", "grid_points", "sweeps", "residual", "seconds"}
     assert report["value_initial_belief"] == pytest.approx(TIGER_OPTIMUM, abs=1e-4)
     assert report["lower_bound"] <= TIGER_OPTIMUM + 1e-6 <= report["upper_bound"] + 2e-6
     pv = report["policy_value"]
-    assert pv["exact"] is False and pv["episodes"] == 16384
+    assert pv["exact"] is False and pv["episodes"] == 4096
     assert pv["ci95"][0] <= TIGER_OPTIMUM <= pv["ci95"][1]
 
 

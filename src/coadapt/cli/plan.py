@@ -23,7 +23,7 @@ DEFAULT_K = 3
 DEFAULT_EPS = 0.05
 FORMATS = {"pomdpx": ".pomdpx", "pomdp": ".pomdp"}  # --format: the --out extension it needs
 POLICY_SUFFIX = ".npz"
-EVALUATION_SECONDS = 20.0
+EVALUATION_SECONDS = 30.0
 """Simulation of a grid or point-based policy starts no new batch of episodes past this."""
 
 

@@ -124,9 +124,9 @@ def evaluate_policy(momdp: MOMDP, policy: Policy, key, num_episodes: int = 4096,
 
 
 FIRST_BATCH, BATCH = 16, 1024
-"""Episodes per call of a time-limited evaluation: a small first batch measures the cost of
-an episode (compilation included), then batches of `BATCH` where one takes under a few
-seconds. Two batch sizes: at most two compilations."""
+"""Episodes per call of a time-limited evaluation: small batches first (the first call
+compiles, the second measures an episode's cost), then batches of `BATCH` where one takes
+under a few seconds. Two batch sizes: at most two compilations."""
 
 
 def _batched(model, arrays, static, keys, horizon, time_limit, progress, label):
@@ -134,12 +134,14 @@ def _batched(model, arrays, static, keys, horizon, time_limit, progress, label):
     import time
 
     total, start, done, parts = keys.shape[0], time.perf_counter(), 0, []
-    size = min(FIRST_BATCH, total)
+    size, calls = min(FIRST_BATCH, total), 0
     while done < total:
         batch = keys[done:done + size]
         if batch.shape[0] < size:  # the last batch padded to the compiled size, the padding dropped
             batch = jnp.concatenate([batch, keys[: size - batch.shape[0]]])
+        began = time.perf_counter()
         parts.append(np.asarray(_simulate(model, arrays, static, batch, horizon), np.float64)[: total - done])
+        took, calls = time.perf_counter() - began, calls + 1
         done += parts[-1].shape[0]
         elapsed = time.perf_counter() - start
         if progress and elapsed > 2.0:
@@ -149,7 +151,8 @@ def _batched(model, arrays, static, keys, horizon, time_limit, progress, label):
                 print(f"[{label}] time limit of {time_limit:g} s: the value is estimated from {done} episodes",
                       file=sys.stderr, flush=True)
             break
-        if size == FIRST_BATCH and elapsed / done * BATCH < 5.0:
+        # the second call runs compiled: its time, not the first's, says what a large batch costs
+        if size == FIRST_BATCH and calls >= 2 and took / FIRST_BATCH * BATCH < 5.0:
             size = min(BATCH, total)
     return np.concatenate(parts)
 
