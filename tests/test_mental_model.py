@@ -14,9 +14,11 @@ from coadapt.errors import InputError
 from coadapt.logs import sessions_from_arrays
 from coadapt.models import bam
 from coadapt.models.mental_model import (entropy_rate, forward_update, from_demonstrations, initial_model,
-                                         next_action_probs, rotation_update, similarity, solve, transition)
+                                         next_action_probs, rotation_update, similarity, solve, standstills,
+                                         transition)
 from coadapt.robots import cross_training_robot, decision_robot, decision_values, replaying_user, rollout_decisions
-from coadapt.tasks import decisions, get_task, rollout, simulate, simulate_demonstrations, task_arrays
+from coadapt.tasks import (decisions, expert_rewards, get_task, rollout, simulate, simulate_demonstrations,
+                           task_arrays)
 
 CW, CCW = 0, 1
 WAIT = 3
@@ -108,6 +110,65 @@ def test_from_demonstrations_is_both_updates(drill, learned):
     ref = rotation_update(forward_update(initial_model(d, pre_observation_count=0.5), d, logs), d, logs, r=3.0)
     for a, b in zip(m, ref):
         np.testing.assert_array_equal(a, b)
+
+
+def _late_drill_demonstrations(task):
+    """A safe user's three demonstrations, order C, A, B; in the third the drill of A is put off by one step: both
+    wait once with every hole full (PPD), then the robot drills A and B."""
+    labels = ["EEE", "EEP", "PEP", "PPP", "PPD", "DPD", "DPD"]
+    x_clean = _labels(task, labels[:6]) + [0]
+    x_late = _labels(task, labels[:5] + ["PPD", "DPD"])
+    r_clean, h_clean = [WAIT, WAIT, WAIT, 2, 0, 1, 0], [2, 0, 1, WAIT, WAIT, WAIT, 0]
+    r_late, h_late = [WAIT, WAIT, WAIT, 2, WAIT, 0, 1], [2, 0, 1, WAIT, WAIT, WAIT, WAIT]
+    clean_mask = [True] * 6 + [False]
+    return sessions_from_arrays([x_clean, x_clean, x_late], [r_clean, r_clean, r_late], [h_clean, h_clean, h_late],
+                                [clean_mask, clean_mask, [True] * 7], [0, 0, 0], task)
+
+
+def _steps_to_goal(d, policy, human_probs, limit: int = 50):
+    """Steps from the start to a terminal state along a deterministic person's path (None: not in ``limit``)."""
+    z = d.start
+    for step in range(limit):
+        if d.terminal[z]:
+            return step
+        r = int(policy[z])
+        z = int(d.successor[z, r, int(np.argmax(human_probs[z, r]))])
+    return None
+
+
+def test_standstills_are_the_certain_self_loops(carrying, drill):
+    task, d = drill
+    stay = standstills(d)
+    for z, a in zip(*np.nonzero(stay)):
+        valid = d.human_valid[z, a]
+        assert not d.terminal[z] and valid.any() and np.all(d.successor[z, a][valid] == z)
+    full = [label for label in task.state_labels if "E" not in label and label != "DDD"]
+    assert sorted(d.labels[z] for z in np.flatnonzero(stay[:, WAIT])) == sorted(f"{x}|wait" for x in full)
+    assert not np.any(stay & d.robot_valid & (np.arange(4) != WAIT))  # a valid drill always moves the task
+    # a wait while a hole is empty is no standstill (the human may place next), nor a move at the goal
+    assert not stay[d.labels.index("PPE|wait"), WAIT] and not stay[d.terminal].any()
+    assert not standstills(carrying[1]).any()  # table carrying: a push of the human can always move the table
+
+
+@pytest.mark.parametrize("prior, r, discount", [("contrary", 5.0, 0.9), (None, 1.0, None), ("task", 1.0, None)])
+def test_a_pause_with_every_hole_full_is_no_rewarded_loop(drill, prior, r, discount):
+    """Regression: a demonstration in which both waited one step with every hole full (a standstill: the robot's wait
+    brings the team back to the same decision state, the human can only wait) was rewarded as a preference, so
+    ``R(PPD|wait, wait) = R0 + r`` on a self-loop, once positive worth more than finishing: the learned robot never
+    finished (8 of 72 simulated users of the robustness study, thesis protocol). The pause is not rewarded; the drill
+    that followed it is, and the greedy policy reaches the goal from the start as the demonstrations did."""
+    task, d = drill
+    logs = _late_drill_demonstrations(task)
+    initial = expert_rewards(d)[0] if prior == "contrary" else prior  # a safe user: the efficient expert's reward
+    m = from_demonstrations(d, logs, r=r, initial_reward=initial)
+    _, policy = solve(m, d, discount=discount)
+    policy = np.asarray(policy)
+    user = replaying_user(d, logs, eps=0.0)
+    assert _steps_to_goal(d, policy, user) == 7  # the opening and six steps: place C, A, B, drill C, A, B
+    z = d.labels.index("PPD|wait")
+    assert task.robot_actions[policy[z]] == "drill_A"
+    m0 = initial_model(d, initial_reward=initial)
+    assert m.reward[z, WAIT] == m0.reward[z, WAIT] and m.demonstrated[z].tolist() == [3, 0, 0, 0]
 
 
 # ------------------------------------------------------------------ value iteration

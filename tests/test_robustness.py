@@ -3,7 +3,8 @@
 `tree_value` is checked against `decision_values` (a fixed robot) and against a plain recursive
 enumeration of the user's branches (a belief-tracking robot whose belief moves); the
 cross-training robot's loss on written-out users (the thesis's prior knowledge off the demonstrated path, a
-deviation of the user's own demonstrations, a rewarded wait in place); a reduced study (6 participants of whom 2
+deviation of the user's own demonstrations) and no loss from a pause with every hole full (once a rewarded
+loop); a reduced study (6 participants of whom 2
 are left out in turn, hard EM, three eps values) against what the thesis's figure shows, as far
 as it holds in this simulation (the assertions' comments and the module docstring of
 `coadapt.studies.robustness` say what holds and what does not).
@@ -181,11 +182,14 @@ def test_cross_training_with_the_thesis_prior_acts_on_it_off_the_demonstrated_pa
         cross_training_policy(D, eff, 0, "expert")
 
 
-def test_a_demonstrated_wait_in_place_becomes_a_rewarded_loop():
-    """Why the thesis-protocol robot is already worse at eps = 0 for some simulated users: in one of a safe user's
-    three demonstrations the drill of A was put off by one step (both waited, all holes full). With r = 5 per
-    demonstration, larger than the step's cost, ``R(PPD|wait, wait) = -1 + 5`` on a self-loop outweighs finishing,
-    and the robot never drills A; with the team reward and r = 1 the loop is worth 0 and the robot finishes."""
+def test_a_pause_with_every_hole_full_is_no_rewarded_loop():
+    """Regression (the thesis-protocol robot never finished for 8 of 72 simulated users): in one of a safe
+    user's three demonstrations the drill of A was put off by one step (both waited, all holes full). That wait is a
+    standstill (the robot's wait leads back to the same decision state, the person can only wait), and rewarding it
+    with r = 5, larger than the step's cost, made ``R(PPD|wait, wait) = -1 + 5`` a self-loop worth more than
+    finishing: the robot never drilled A. `mental_model.rotation_update` no longer rewards standstills (its
+    docstring says why), so the robot drills A as the demonstrations then did, under either prior, and loses
+    nothing against the safe rule at any eps."""
     labels = ["EEE", "EEP", "PEP", "PPP", "PPD", "DPD", "DPD"]
     x = [[TASK.state_labels.index(v) for v in labels[:6]] + [0], [TASK.state_labels.index(v) for v in labels]]
     x[1][5] = TASK.state_labels.index("PPD")  # the put-off step: still PPD
@@ -195,13 +199,11 @@ def test_a_demonstrated_wait_in_place_becomes_a_rewarded_loop():
     logs = sessions_from_arrays([x[0], x[0], x[1]], [r_clean, r_clean, r_late], [h_clean, h_clean, h_late],
                                 [mask[0], mask[0], mask[1]], [0, 0, 0], TASK)
     z = D.labels.index("PPD|wait")
-    thesis = cross_training_policy(D, logs, 1)
-    assert TASK.robot_actions[thesis[z]] == "wait"
     assert D.successor[z, WAIT, WAIT] == z  # a self-loop: the person can only wait once every hole is full
-    team = cross_training_policy(D, logs, 1, "task", 1.0, None)
-    assert TASK.robot_actions[team[z]] == "drill_A"
-    v_thesis, v_rule = _values(thesis, logs, 1), _values(_safe_rule(D), logs, 1)
-    assert np.all(v_thesis < v_rule - 5)  # never finishing costs more than the whole task
+    rule = _values(_safe_rule(D), logs, 1)
+    for robot in (cross_training_policy(D, logs, 1), cross_training_policy(D, logs, 1, "task", 1.0, None)):
+        assert TASK.robot_actions[robot[z]] == "drill_A"
+        np.testing.assert_allclose(_values(robot, logs, 1), rule, atol=1e-9)
 
 
 # ------------------------------------------------------------------ pieces

@@ -21,7 +21,16 @@ human's next action ``h`` (the branch) moves the team to ``z' = successor[z, a, 
   for every state and action shown, ``R(z, a) <- R(z, a) + r``. A rotation-phase session's
   ``robot_action`` column is what the human did in the robot's role. The opening of a
   human-first task (``"begin"``, where the robot has one valid action) is not a
-  demonstration and is not counted.
+  demonstration and is not counted. Nor is a *standstill* (`standstills`): a robot action
+  after which the team is back in the same decision state whatever the human can do next
+  (in place-and-drill, the robot waiting when no hole is empty, so the human can only wait
+  too). A demonstration that paused there left the state by another action later (a
+  rotation phase runs until the task's final state); Eq. 2 would put ``r`` on a self-loop
+  instead, and with ``r`` larger than the step's cost, as Sec. III-B asks, the MDP's optimum
+  is to stay in that state for ever (worth ``(R0 + r) / (1 - gamma)``): a robot that never
+  finishes, which no demonstration showed. A stationary policy cannot "wait once" in a state
+  that repeats, so the pause is no preference the model can hold; the action that left the
+  state is.
 * **Policy**: optimal for that MDP by value iteration (`solve`), with the task's discount.
 
 `from_demonstrations` builds both parts from the same joint demonstrations, which is what
@@ -171,7 +180,12 @@ def rotation_update(model: MentalModel, decisions: Decisions, sessions, r: float
 
     In a rotation-phase session the human does the robot's role: its ``robot_action``
     column is the human's demonstration. Every logged step counts (the last one too, and
-    repeated demonstrations add up); the opening of a human-first task does not.
+    repeated demonstrations add up), except the opening of a human-first task and the
+    standstills (`standstills`: an action that leaves the team in the same decision state
+    whatever the human does next). Rewarding a standstill would make a self-loop worth
+    ``(R0 + r) / (1 - gamma)``, more than finishing the task once ``r`` exceeds the step's
+    cost, so the robot would never finish (module docstring); the demonstration itself
+    left that state by another action, which is counted.
 
     Args:
       model: the current `MentalModel`.
@@ -196,6 +210,16 @@ def rotation_update(model: MentalModel, decisions: Decisions, sessions, r: float
       >>> m = rotation_update(initial_model(d), d, logs, r=5.0)
       >>> m.reward[4].tolist(), m.demonstrated[4].tolist()
       ([0.0, 10.0], [0, 2])
+
+      A pause with every hole full (both wait at PPD, then the robot drills A) rewards the drill only:
+
+      >>> task = get_task("place-and-drill")
+      >>> d = decisions(task)
+      >>> x = [task.state_labels.index(v) for v in ("PPD", "PPD", "DPD")]
+      >>> logs = sessions_from_arrays([x], [[3, 0, 1]], [[3, 3, 3]], [[True] * 3], [0], task)  # wait, drill A, drill B
+      >>> m = rotation_update(initial_model(d), d, logs, r=5.0)
+      >>> m.reward[d.labels.index("PPD|wait")].tolist()   # drill A, drill B, drill C, wait
+      [5.0, 0.0, 0.0, 0.0]
     """
     _check_model(model, decisions, "rotation_update")
     if not np.isfinite(float(r)):
@@ -206,6 +230,7 @@ def rotation_update(model: MentalModel, decisions: Decisions, sessions, r: float
         s, t = (int(v) for v in np.argwhere(bad)[0])
         raise InputError(f"rotation_update: session {sessions.session_ids[s]!r}, step {t} ({decisions.labels[z[s, t]]}): "
                          f"the demonstrated robot action {sessions.robot_action_labels[a[s, t]]!r} is invalid there")
+    mask = mask & ~standstills(decisions)[z, a]
     shown = np.zeros_like(model.demonstrated)
     np.add.at(shown, (z[mask], a[mask]), 1)
     return model._replace(reward=model.reward + float(r) * shown, demonstrated=model.demonstrated + shown)
@@ -241,6 +266,31 @@ def from_demonstrations(decisions: Decisions, sessions, prior_probs=None, pre_ob
     """
     model = initial_model(decisions, prior_probs, pre_observation_count, initial_reward)
     return rotation_update(forward_update(model, decisions, sessions), decisions, sessions, r)
+
+
+def standstills(decisions: Decisions) -> np.ndarray:
+    """bool ``[Z, R]``: the robot actions after which the team is back where it was, whatever the human does next.
+
+    ``(z, a)`` is a standstill when ``z`` is live and every valid next human action leads to
+    ``successor[z, a, h] = z``: a certain self-loop of the decision MDP, whatever ``T``
+    says. `rotation_update` does not reward one (module docstring). In place-and-drill these
+    are the robot's ``wait`` when no hole is empty (the human can only wait too); table
+    carrying has none (a push of the human can always move the table).
+
+    Example:
+      >>> from coadapt.tasks import decisions, get_task
+      >>> d = decisions(get_task("place-and-drill"))
+      >>> stay = standstills(d)
+      >>> sorted({d.labels[z] for z, a in zip(*np.nonzero(stay & d.robot_valid))})[:3], int(stay.sum(0)[3])
+      (['DDP|wait', 'DPD|wait', 'DPP|wait'], 7)
+      >>> bool(standstills(decisions(get_task("table-carrying"))).any())
+      False
+    """
+    successor = np.asarray(decisions.successor)
+    valid = np.asarray(decisions.human_valid, bool)
+    back = (successor == np.arange(successor.shape[0])[:, None, None]) | ~valid
+    live = ~np.asarray(decisions.terminal, bool)
+    return live[:, None] & valid.any(axis=-1) & back.all(axis=-1)
 
 
 # ------------------------------------------------------------------ the estimated MDP

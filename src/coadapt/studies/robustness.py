@@ -66,8 +66,9 @@ Four robots face the left-out user:
   an efficient user wants, and a safe user's robot is held to waiting by the demonstrated
   rewards it could still reach; it loses only where the user's own demonstrations deviated.
   With ``cross_reward=None`` (no prior reward) a demonstration's deviation that waited in place
-  becomes a rewarded self-loop and the robot never finishes (measured with ``r = 1``: 3 of 9
-  safe users, at every eps);
+  used to become a rewarded self-loop, and the robot never finished (8 of 72 simulated users
+  with ``r = 1``); `mental_model.rotation_update` no longer rewards such a standstill
+  (`mental_model.standstills`), under any prior: 0 of 72 now;
 * ``qmdp``: the QMDP policy (`coadapt.planning.qmdp_policy`) of the learned MOMDP.
 
 **The MOMDPs' human model** (``human_model``): by default each fitted type's counts of the
@@ -122,22 +123,30 @@ preference reward; mean [95% Student-t interval over users]; shared 2-core CPU u
 
 * demonstrations with 5% deviations (the default): learned = hand-coded = QMDP -4.075
   [-4.365, -3.786] at eps 0 and -4.077 at 0.5 (learned - hand-coded at 0.5: -0.002 [-0.006,
-  0.002]; one fold of 72 differs). ``cross-training`` -6.119 [-7.575, -4.662] at eps 0, -6.960
-  [-8.329, -5.591] at 0.5; its own change from eps 0 to 0.5 is -0.841 [-1.044, -0.637] per user
-  (38 of 72 lose: all 36 efficient users, -1.67 each on average, and 2 safe ones). It is
-  already worse at eps 0 for 13 users (cross-training - learned -2.043 [-3.429, -0.658]): a
-  demonstration that put a drill off by a step, both waiting with every hole full, gives
-  ``R = R0 + 5 > 0`` on a self-loop, and the robot never finishes (`tests/test_robustness.py`).
-  Fig. 5-5 shows no gap at eps 0; its real demonstrations had no random joint actions.
+  0.002]; one fold of 72 differs). ``cross-training`` -4.201 [-4.493, -3.908] at eps 0, -5.080
+  [-5.196, -4.964] at 0.5; its own change from eps 0 to 0.5 is -0.879 [-1.083, -0.676] per user
+  (39 of 72 lose: all 36 efficient users, -1.73 each on average, and 3 safe ones, -0.49);
+  cross-training - learned -0.125 [-0.234, -0.017] at eps 0, -1.002 [-1.237, -0.767] at 0.5.
+  It is below the learned robot at eps 0 for 5 of 72 users, each by 1.76 to 1.93, because the
+  MDP repeats a deviation of the user's own demonstrations: 4 efficient users whose robot once
+  waited a step (a random joint action) before a drill, a detour worth e.g.
+  ``(-1 + 5) + 0.9 (-1 + 5) = 7.6`` against ``-4 + 2 * 5 = 6`` for the drill shown twice (the
+  safe prior charges a drill in the step that placed the last screw 3), and a safe user two of
+  whose three demonstrations drilled in the step that placed the last screw. Before `mental_model.standstills` (a wait with every hole full,
+  both waiting, was rewarded: ``R = R0 + 5 > 0`` on a self-loop, and the robot never
+  finished) it was -6.119 [-7.575, -4.662] at eps 0 and -6.960 at 0.5, 13 users below the
+  learned robot at eps 0, 8 of them never finishing. Fig. 5-5 shows no gap at eps 0; its real demonstrations had no
+  random joint actions.
   ``cross-task``: -4.127 at eps 0, -4.189 at 0.5, change -0.062 [-0.107, -0.017] (9 of 72 lose).
-  Wall 292 s for the four studies (208 s for the first: compilation).
+  Wall 225 s for the four studies (115, 21, 49, 35 s; the first compiles).
 * demonstrations without deviations (``--deviation 0``): learned = hand-coded = QMDP =
   ``cross-task`` -4.075 at every eps; ``cross-training`` -4.075 at eps 0 (no difference), then
   -4.275, -4.463, -4.640, -4.804, -4.957 [-5.038, -4.877] at 0.5; cross-training - learned at
   0.5 -0.882 [-1.091, -0.673], every efficient user losing 1.76 and no safe one. This is
   Fig. 5-5's shape: equal without deviations, the MDP degrading as the user leaves the
-  demonstrated states, the MOMDPs flat. Wall 567 s (a heavier load).
-* Why safe users do not lose under either prior: once a hole is drilled while another is
+  demonstrated states, the MOMDPs flat. Unchanged by `mental_model.standstills` (clean
+  demonstrations never wait with every hole full). Wall 302 s (161, 75, 35, 28 s).
+* Why safe users with clean demonstrations do not lose under either prior: once a hole is drilled while another is
   empty, no demonstrated (rewarded) state of a safe demonstrator can be reached again, so the
   value of waiting exceeds that of drilling whatever ``R0`` says; an efficient user's
   demonstrated states are left for good by any random placing, and there only ``R0`` speaks.
@@ -149,7 +158,7 @@ preference reward; mean [95% Student-t interval over users]; shared 2-core CPU u
   standard errors (|z| <= 1.9 on 8 checks with random waits); it took 270 s where the exact
   evaluation takes a few.
 * Under the team reward the MOMDPs are flat, ``cross-task`` is flat (it drills as soon as it
-  can), and ``cross-training`` falls (0.5: -6.166 against -5.780 at eps 0 with 5% deviations,
+  can), and ``cross-training`` falls (0.5: -4.509 against -4.112 at eps 0 with 5% deviations,
   -4.488 against -4.075 without): its waiting costs the efficient user steps.
 * The thesis's other settings, and ours: its simulated user replays "the actual action taken
   by the testing human subject" with probability ``1 - eps``, ours the action they
