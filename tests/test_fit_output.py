@@ -117,10 +117,17 @@ def test_prior_draws_option(logs):
     assert "prior" not in _quiet(fit, logs, TASK, prior_draws=0, **FAST).groups()
 
 
-def test_chunked_summary_is_the_whole_summary(logs, monkeypatch):
+@pytest.mark.parametrize("chunk,read", [(None, None), (2, 5), (3, 3)])
+def test_chunked_summary_is_the_whole_summary(logs, monkeypatch, chunk, read):
     post = _quiet(fit, logs, TASK, **FAST)
     whole = summary(post)
-    monkeypatch.setattr(summary_mod, "CHUNK_VALUES", 250)  # a few participants per chunk
+    per = post.posterior.sizes["chain"] * post.posterior.sizes["draw"]
+    if chunk is None:
+        monkeypatch.setattr(summary_mod, "CHUNK_VALUES", 250)  # a few participants per chunk
+    else:  # participants summarised `chunk` at a time, read `read` at a time (not a multiple: the last chunk of a read is short)
+        monkeypatch.setattr(summary_mod, "CHUNK_VALUES", chunk * per)
+        monkeypatch.setattr(summary_mod, "READ_VALUES", read * per)
+        monkeypatch.setattr(summary_mod, "FILE_CHUNK", 1)
     summary_mod._TABLES.clear()
     chunked = summary(post)
     assert list(chunked.index) == list(whole.index)
@@ -148,3 +155,17 @@ def test_other_models_stream_the_same(tmp_path, model, task_name, options):
         for name, var in mem[group].data_vars.items():
             check = np.testing.assert_allclose if var.dtype.kind == "f" else np.testing.assert_array_equal
             check(streamed[group][name].values, var.values, err_msg=f"{group}/{name}")
+
+
+def test_long_text_is_stored_as_characters_and_reads_back(logs, tmp_path, monkeypatch):
+    import h5py
+
+    monkeypatch.setattr(output, "TEXT_AS_CHARACTERS", 1)  # every string variable, as for millions of steps
+    mem = _quiet(fit, logs, TASK, **FAST)
+    path = tmp_path / "p.nc"
+    streamed = _quiet(fit, logs, TASK, out=str(path), **FAST)
+    with h5py.File(path, "r") as f:
+        assert f["constant_data/step_session"].dtype.kind == "S"  # fixed-width: opened lazily
+    for name in ("step_session", "step_participant"):
+        np.testing.assert_array_equal(streamed.constant_data[name].values.astype(str),
+                                      mem.constant_data[name].values.astype(str))

@@ -115,7 +115,9 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
         ``--thin``).
       shard: split the model's count rows over every JAX device (`coadapt.inference.shard`;
         all hosts' devices after ``jax.distributed.initialize()``); the chains then run
-        vectorised on the mesh.
+        vectorised on the mesh. BAM and habit split their features (the hooks run sharded
+        too); types splits the sampler's per-participant counts, padded with zero-count
+        participants (`coadapt.models.registry.HumanModel.shard_pad`).
       **options: the model's options (`HumanModel.options`; BAM: ``k``, ``alpha_prior``,
         ``alpha_grid``, ``eps``, ``collapse``, ``num_nodes``, ``preferred_mode``).
 
@@ -160,15 +162,12 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     data = spec.features(sessions, task, **opts)
     if spec.check is not None:
         spec.check(data, sessions, **opts)
+    described_from, sampled = data, None
     if shard:
-        if not spec.sharded_fields:
-            raise InputError(f"shard=True: the {spec.name} model has no count rows to shard")
-        data, described_from = shard_mod.shard_data(data, spec.sharded_fields, shard_mod.data_mesh()), data
-    else:
-        described_from = data
+        data, sampled = _shard(spec, data, opts)
     key_fit, key_complete, key_prior = jax.random.split(jax.random.PRNGKey(seed), 3)
 
-    draws_ = _sample(spec, data, opts, run, key_fit, progress)
+    draws_ = _sample(spec, data, opts, run, key_fit, progress, sampled)
     chains_, per_chain = next(iter(draws_.stats.values())).shape[:2] if draws_.stats else (1, run["draws"])
     if draws_.method == "exact":
         chains_, per_chain = run.get("chains", 1), run["draws"]
@@ -237,19 +236,29 @@ def _participant_groups(*, store, spec, data, opts, flat, num, kept, key, block,
     """The model's ``complete`` and log-likelihood hooks a block of draws at a time, each block stored at once."""
     ranges = output.blocks(num, block)
     bar = Progress(f"{spec.name} participant draws and log-likelihood", num, progress and len(ranges) > 1)
-    for b, (i0, i1) in enumerate(ranges):
+
+    def compute(b):  # dispatched, not waited for: JAX computes the next block while this one is stored
+        i0, i1 = ranges[b]
         part = {k: v[i0:i1] for k, v in flat.items()}
         block_key = key if len(ranges) == 1 else jax.random.fold_in(key, b)
         if spec.complete is not None:
             part = spec.complete(block_key, data, part, i1 - i0, **opts)
+        ll = spec.log_likelihood(data, part, **opts)
+        return part, ll, spec.step_log_likelihood(data, part, **opts) if steps else None
+
+    following = compute(0)
+    for b, (i0, i1) in enumerate(ranges):
+        part, ll, steps_ll = following
+        if b + 1 < len(ranges):
+            following = compute(b + 1)
+        part = {k: np.asarray(v) for k, v in part.items()}
         for name, v in part.items():
-            if not np.isfinite(np.asarray(v)).all():
+            if not np.isfinite(v).all():
                 raise RuntimeError(f"internal error: non-finite draws of {name!r}; please report with the seed and data")
-        ll = np.asarray(spec.log_likelihood(data, part, **opts))
+        ll = np.asarray(ll)
         if not np.isfinite(ll).all():
             raise RuntimeError("internal error: a non-finite participant log-likelihood; please report with the seed and data")
-        steps_ll = np.asarray(spec.step_log_likelihood(data, part, **opts)) if steps else None
-        store.put(i0, {k: np.asarray(v) for k, v in part.items()}, ll, steps_ll, big, kept)
+        store.put(i0, part, ll, None if steps_ll is None else np.asarray(steps_ll), big, kept)
         bar.update(i1 - i0, "draws")
     bar.close()
 
@@ -295,9 +304,32 @@ def _checked(idata, spec, method, progress=False):
     return idata
 
 
-def _sample(spec, data, opts, run, key, progress):
-    """Run the sampler on the model's latent sites (none left: the "exact" path)."""
-    if spec.sampler_data is not None:
+def _shard(spec, data, opts):
+    """``(hook data, sampler data or None)`` of ``fit(..., shard=True)`` (see `HumanModel.shard_pad`).
+
+    Without ``shard_pad`` the features are split and both the hooks and the sampler read
+    them (None: the sampler takes `HumanModel.sampler_data` of them). With it the hooks get
+    the features unchanged and the sampler its part of them, zero-padded and split.
+    """
+    if not spec.sharded_fields:
+        raise InputError(f"shard=True: the {spec.name} model has no count rows to shard")
+    mesh = shard_mod.data_mesh()
+    if not spec.shard_pad:
+        return shard_mod.shard_data(data, spec.sharded_fields, mesh), None
+    part = spec.sampler_data(data, **opts) if spec.sampler_data is not None else data
+    return data, shard_mod.shard_data(part, spec.sharded_fields, mesh, pad=True)
+
+
+def _sample(spec, data, opts, run, key, progress, sampled=None):
+    """Run the sampler on the model's latent sites (none left: the "exact" path).
+
+    ``sampled``: the sampler's data if already made (`_shard`), else `HumanModel.sampler_data`
+    of the features ``data``; the ``init`` hook gets ``data``.
+    """
+    features = data
+    if sampled is not None:
+        data = sampled
+    elif spec.sampler_data is not None:
         data = spec.sampler_data(data, **opts)
     arrays, static = split_static(data)
     model = spec.numpyro_model
@@ -308,7 +340,7 @@ def _sample(spec, data, opts, run, key, progress):
     init = None
     if spec.init is not None:  # the model's own starting points, seeded from the fit's key
         init_seed = int(jax.random.randint(jax.random.fold_in(key, 1), (), 0, 2**31 - 1))
-        init = spec.init(init_seed, data, run.get("chains", 1), **opts)
+        init = spec.init(init_seed, features, run.get("chains", 1), **opts)
     if run["method"] == "nuts":
         return run_nuts(model, key, data, options=model_opts, chains=run["chains"], draws=run["draws"], warmup=run["warmup"],
                         progress=progress, target_accept_prob=run["target_accept_prob"], label=label, init_params=init,

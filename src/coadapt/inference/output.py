@@ -178,8 +178,9 @@ def plan_output(*, participants: int, steps: int, chains: int, draws: int, parti
     }
     block = max(1, min(C * kept, BLOCK_BYTES // max(4 * (per_draw + (N if steps_on else 0)), 1)))
     held = 0 if streamed else sum(groups.values())
-    work = 3 * 4 * block * (per_draw + (N if steps_on else 0))  # a block, its float32 copy and the hooks' temporaries
-    summary_work = 12 * 8 * min(C * kept * P, 2**22)  # a chunk of draws in float64 through the diagnostics
+    # two blocks (the next is computed while one is stored), a float32 copy and the hooks' temporaries
+    work = 4 * 4 * block * (per_draw + (N if steps_on else 0))
+    summary_work = 12 * 8 * min(C * kept * P, 2**22)  # the diagnostics' chunks in flight, in float64 (`coadapt.inference.summary`)
     peak = BASE_BYTES + STEP_BYTES * N + held + max(work, summary_work) + (held if not streamed else 0) // 2
     limit = available_memory() if memory_limit is None else int(memory_limit)
     return OutputPlan(P, N, C, int(draws), thin, kept, prior, steps_on, per_draw, groups, int(peak), bool(streamed),
@@ -286,6 +287,28 @@ def blocks(total: int, size: int):
     return [(i, min(i + size, total)) for i in range(0, total, size)]
 
 
+TEXT_AS_CHARACTERS = 4096
+"""String variables with this many values or more are stored as fixed-width characters."""
+
+
+def text_encoding(ds) -> dict:
+    """netCDF encodings that store ``ds``'s long string variables as fixed-width characters.
+
+    xarray stores strings as HDF5 variable-length strings by default and reads those
+    eagerly when a file is opened: 3.5 million step labels (``step_session``) took 8 s at
+    every `arviz.from_netcdf`. Fixed-width characters (``dtype="S1"``, UTF-8) open lazily and
+    read back as the same strings. Index coordinates keep the default (xarray loads them anyway).
+
+    Example:
+      >>> import numpy as np, xarray as xr
+      >>> ds = xr.Dataset({"who": ("step", np.array(["p1"] * 5000)), "few": ("k", np.array(["a", "b"]))})
+      >>> text_encoding(ds)
+      {'who': {'dtype': 'S1'}}
+    """
+    return {name: {"dtype": "S1"} for name, var in ds.data_vars.items()
+            if var.dtype.kind in "OUS" and var.size >= TEXT_AS_CHARACTERS}
+
+
 class NetcdfWriter:
     """Write InferenceData groups into one netCDF file, big variables a block at a time.
 
@@ -302,7 +325,8 @@ class NetcdfWriter:
     def dataset(self, group: str, ds) -> None:
         """Write an `xarray.Dataset` as ``group`` (coordinates, small variables, attributes)."""
         self.close_file()
-        ds.to_netcdf(self.path, mode="a" if self._started else "w", group=group, engine="h5netcdf")
+        ds.to_netcdf(self.path, mode="a" if self._started else "w", group=group, engine="h5netcdf",
+                     encoding=text_encoding(ds))
         self._started = True
 
     def _h5(self):

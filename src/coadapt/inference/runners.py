@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from numpyro.distributions.transforms import biject_to
-from numpyro.handlers import seed, trace
+from numpyro.handlers import seed, substitute, trace
 from numpyro.infer import SVI, Trace_ELBO, init_to_mean
 from numpyro.infer.autoguide import AutoNormal
 from numpyro.infer.hmc import hmc
@@ -250,6 +250,39 @@ def needs_float64(potential_energy) -> bool:
     return bool(np.isfinite(value) and value > X64_LOG_DENSITY)
 
 
+@functools.lru_cache(maxsize=8)
+def _start_energy_program(model, static, options):
+    bound = _bound_model(model, static, options)
+
+    def energy(key, arrays, given):
+        if given is None:  # NUTS's default start: the prior mean (numpyro's init_to_mean)
+            tr = trace(seed(substitute(bound, substitute_fn=init_to_mean), key)).get_trace(arrays)
+            given = {name: biject_to(site["fn"].support).inv(site["value"]) for name, site in tr.items()
+                     if site["type"] == "sample" and not site["is_observed"] and not site["fn"].support.is_discrete}
+        return potential_energy(bound, (arrays,), {}, given)
+
+    return jax.jit(energy)
+
+
+def start_energy(model, key, data, options: dict | None = None, init_params: dict | None = None):
+    """The float32 potential energy (minus the log density) where NUTS starts its first chain.
+
+    The forward pass only, compiled on its own: `run_nuts` reads it to choose the sampler's
+    precision before it compiles the sampler (`needs_float64`).
+
+    Example:
+      >>> import jax, numpyro, numpyro.distributions as dist
+      >>> def model(data):
+      ...     numpyro.sample("x", dist.Normal(0.0, 1.0), obs=data["y"])
+      ...     numpyro.sample("mu", dist.Normal(0.0, 1.0))
+      >>> round(float(start_energy(model, jax.random.PRNGKey(0), {"y": jax.numpy.zeros(())})), 4)  # log(2 pi)
+      1.8379
+    """
+    arrays, static = split_static(data)
+    given = None if init_params is None else {k: jnp.asarray(v)[0] for k, v in init_params.items()}
+    return _start_energy_program(model, static, freeze(options))(key, arrays, given)
+
+
 def _float64(tree):
     return jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
 
@@ -302,17 +335,19 @@ def run_nuts(model, key, data, *, options: dict | None = None, chains: int = 4, 
                              "impossible under the model (an action of probability zero?)")
         return prog, state
 
-    if not wide:
-        prog, state = start()
-        if precision == "auto" and needs_float64(state.potential_energy):
+    if precision == "auto" and not wide:
+        # the forward pass at the start compiles in a fraction of the sampler's time: the sampler
+        # is then compiled once, in the precision it runs in
+        energy = float(start_energy(model, keys[0], data, options, init_params))
+        if needs_float64(energy):
             if progress:
-                print(f"{label}: the log density is about {float(np.max(np.abs(state.potential_energy))):.3g}, too "
-                      "large for float32 rounding; sampling in float64", file=sys.stderr, flush=True)
+                print(f"{label}: the log density is about {abs(energy):.3g}, too large for float32 rounding; "
+                      "sampling in float64", file=sys.stderr, flush=True)
             wide = True
     with jax.enable_x64(True) if wide else contextlib.nullcontext():
         if wide:
             arrays, given = _float64(arrays), _float64(given)
-            prog, state = start()
+        prog, state = start()
         z, stats = _nuts_chunks(prog, state, arrays, chains, warmup, draws, label, progress)
     if wide and not jax.config.jax_enable_x64:  # float64 only inside the sampler: the rest of the fit sees float32
         z = {k: v.astype(np.float32) if v.dtype == np.float64 else v for k, v in z.items()}
@@ -402,7 +437,7 @@ def run_svi(model, key, data, *, options: dict | None = None, steps: int = 3000,
     opts = freeze(options)
     settings = dict(steps=int(steps), learning_rate=float(learning_rate), num_draws=int(draws))
     # the guide fixes its parameters' shapes at its first init: one program per data shape
-    shapes = tuple((tuple(np.shape(a)), str(np.result_type(a))) for a in jax.tree_util.tree_leaves(arrays))
+    shapes = tuple((tuple(np.shape(a)), str(jnp.result_type(a))) for a in jax.tree_util.tree_leaves(arrays))
     prog = _program(lambda: _SviProgram(model, static, opts, **settings),
                     ("svi", model, static, opts, tuple(sorted(settings.items())), shapes))
     key_init, key_draw = jax.random.split(key)

@@ -84,7 +84,8 @@ class HumanModel(NamedTuple):
         (``dims`` may name the dims of posterior variables too).
       init: optional ``(seed, data, num_chains, **options) -> {site: [C, ...]}``: NUTS's
         starting points in numpyro's unconstrained space, one per chain (SVI starts its
-        guide at chain 0's); default: the prior mean, jittered.
+        guide at chain 0's), from the features (not `sampler_data`'s part of them);
+        default: the prior mean, jittered.
       observation: the name of the observed variable in the log-likelihood groups.
       select: optional ``(option, flag, default, pad)``: the option that model selection
         runs over (``num_types``), the command line's flag for its largest value
@@ -106,6 +107,14 @@ class HumanModel(NamedTuple):
       sharded_fields: dotted paths into the features whose arrays ``fit(..., shard=True)``
         splits along their first axis over the devices (`coadapt.inference.shard`): the
         unique count rows the log-density sums over.
+      shard_pad: how ``fit(..., shard=True)`` splits ``sharded_fields``. False (BAM, habit):
+        the features themselves are split (their rows padded to a power of two when they
+        are computed, so the device count must divide them), and the hooks read them
+        sharded. True (types): only the sampler's data (`sampler_data`'s, which must keep
+        the fields) is split, its rows first padded with zeros to a multiple of the device
+        count, so a zero row must add nothing to the log-density (a participant without
+        counts); the hooks (``init``, ``complete``, ``log_likelihood``, ``describe``,
+        ``prior``) get the features as computed, unpadded and unsharded.
     """
 
     name: str
@@ -130,6 +139,7 @@ class HumanModel(NamedTuple):
     participant_values: Callable[[dict], int] | None = None
     sharded_fields: tuple = ()
     sampler_data: Callable[..., Any] | None = None
+    shard_pad: bool = False
 
     def option(self, name: str) -> Option:
         for opt in self.options:

@@ -12,6 +12,14 @@ with these hooks:
 * ``log_likelihood``: each participant's demonstrations given a draw, the type summed out
   (the registry's contract, so PSIS-LOO leaves one person out).
 
+``fit(..., shard=True)`` (``coadapt fit types --shard``) splits the participants' counts
+over the JAX devices for the sampler only, padded with participants without counts up to a
+multiple of the device count: such a participant adds ``log sum_k w_k = 0`` to the
+log-density (and nothing to its gradient), so the posterior is unchanged, and XLA sums the
+devices' participants. The hooks above run on the host's unpadded counts (hard EM is numpy),
+so every participant-indexed output has the real participants (``shard_pad``,
+`coadapt.models.registry.HumanModel`).
+
 ``fit_selected(..., model="types", over="num_types", values=range(1, k_max + 1))`` in
 `coadapt.inference` fits every K and keeps one by PSIS-LOO (see there); ``coadapt fit types
 --k-max 6`` does that.
@@ -167,4 +175,7 @@ TYPES = HumanModel(
     select=("num_types", "k_max", 6, "type_slots"),
     summarize=summarize,
     headline=("weights", "type_probs"),
+    # the participant axis: zero-count participants pad it for the sampler (see the module docstring)
+    sharded_fields=("counts.start", "counts.transitions", "counts.sequences"),
+    shard_pad=True,
 )
