@@ -169,3 +169,27 @@ def test_long_text_is_stored_as_characters_and_reads_back(logs, tmp_path, monkey
     for name in ("step_session", "step_participant"):
         np.testing.assert_array_equal(streamed.constant_data[name].values.astype(str),
                                       mem.constant_data[name].values.astype(str))
+
+
+def test_prior_alphas_are_beta_draws_given_the_population(logs):
+    from scipy import stats
+
+    post = _quiet(fit, logs, TASK, prior_draws=300, step_log_likelihood=False, **FAST)
+    prior = post.prior
+    mean = prior["alpha_mean"].values.reshape(-1, 1)
+    conc = prior["alpha_concentration"].values.reshape(-1, 1)
+    alpha = prior["alpha"].values.reshape(mean.shape[0], -1)
+    # the randomised PIT (uniform if alpha_i ~ Beta(a, b)) over each value's float32 rounding interval: with
+    # small concentrations many draws round to exactly 0 or 1
+    x = alpha.astype(np.float64)
+    lo = (x + np.nextafter(alpha, np.float32(0))) / 2
+    hi = (x + np.nextafter(alpha, np.float32(1))) / 2
+    w = np.random.default_rng(0).uniform(size=x.shape)
+
+    def pit(m, c):
+        cdf_lo, cdf_hi = stats.beta.cdf(np.where(x > 0, lo, 0), m * c, (1 - m) * c), stats.beta.cdf(
+            np.where(x < 1, hi, 1), m * c, (1 - m) * c)
+        return (cdf_lo + w * (cdf_hi - cdf_lo)).reshape(-1)
+
+    assert stats.kstest(pit(mean, conc), "uniform").pvalue > 1e-3
+    assert stats.kstest(pit(np.roll(mean, 1), np.roll(conc, 1)), "uniform").pvalue < 1e-6  # their own population draw

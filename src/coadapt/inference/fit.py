@@ -28,7 +28,7 @@ from coadapt.inference import shard as shard_mod
 from coadapt.inference.runners import PRECISIONS, Draws, Progress, latent_site_names, run_nuts, run_svi
 from coadapt.pytrees import join_static, split_static
 from coadapt.inference.summary import convergence, remember, summary
-from coadapt.models.registry import get_model
+from coadapt.models.registry import STEP_LABELS_MAX, get_model
 
 METHODS = ("nuts", "svi")
 MCMC_ONLY = ("chains", "warmup", "target_accept_prob", "precision")
@@ -179,9 +179,7 @@ def fit(sessions, task, model: str = "bam", *, method: str = "nuts", chains=None
     flat = {name: jax.numpy.asarray(v.reshape((num,) + v.shape[2:])) for name, v in samples.items()}
     described = spec.describe(described_from, sessions, task, **opts) if spec.describe is not None else {}
     steps_labels = (described.get("coords") or {}).get("step")
-    if steps_labels is not None and len(steps_labels) > output.STEP_LABELS_MAX:
-        # "<session>/<t>" labels of millions of steps make every reader build a string index (seconds per
-        # million); the steps are then numbered, and constant_data's step_session and step_t say where each is
+    if steps_labels is not None and len(steps_labels) > STEP_LABELS_MAX:  # numbered (`step_labels`), and said so
         described = {**described, "coords": {**described["coords"], "step": np.arange(len(steps_labels))},
                      "attrs": {**described.get("attrs", {}), "step_coordinate": "positions; see step_session, step_t"}}
     dims = described.get("dims") or {}

@@ -41,7 +41,6 @@ from coadapt.inference import idata as idata_mod
 PARTICIPANT_VALUES = 2e8  # participant-indexed values kept by "auto" thinning (per variable)
 PRIOR_VALUES = 2e7  # participant-indexed prior values kept by "auto" prior draws
 STEP_VALUES = 5e7  # per-step log-likelihood values kept by "auto"
-STEP_LABELS_MAX = 10**6  # past this many steps the step coordinate is positions, not "<session>/<t>" labels
 BLOCK_BYTES = 256 * 2**20  # participant-indexed bytes computed at once
 BASE_BYTES = 700 * 2**20  # the interpreter, JAX and its compiled programs
 STEP_BYTES = 600  # per logged step: logs, features, the observed and constant groups (ids as text)

@@ -20,7 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from coadapt.models import bam, bam_conditional as conditional, bam_model as bm
-from coadapt.models.registry import HumanModel, Option
+from coadapt.models.quadrature import beta_params
+from coadapt.models.registry import HumanModel, Option, step_labels
 
 
 class BamData(NamedTuple):
@@ -149,9 +150,10 @@ def step_log_likelihood(data: BamData, draws: dict, *, eps=None, **_):
 def prior(key, data: BamData, num_draws: int, *, alpha_prior="hierarchical", eps=None, alpha_grid=bam.DEFAULT_ALPHA_GRID, **_):
     """Draws of every posterior variable from the prior (the model with ``data=None``).
 
-    With the hierarchical prior each ``alpha_i | population ~ Beta`` is drawn by the same
-    exact inverse-CDF sampler as the posterior's alphas, given no data (JAX's Beta sampler
-    takes seconds per million draws on CPU).
+    With the hierarchical prior each ``alpha_i | population ~ Beta`` is drawn by NumPy's
+    Beta sampler, seeded from ``key`` (JAX's takes seconds per million draws on CPU, and the
+    posterior's inverse-CDF sampler would compile once more for the prior's shapes:
+    3 s of a 100,000-participant fit).
     """
     key_model, key_alpha = jax.random.split(key)
     num_p = int(data.steps.num_participants)
@@ -160,10 +162,9 @@ def prior(key, data: BamData, num_draws: int, *, alpha_prior="hierarchical", eps
                             1 if hierarchical else num_p, int(num_draws))
     out = {name: v for name, v in sample(key_model).items() if name != "alpha_index"}
     if hierarchical:
-        no_data = jnp.zeros((1, len(data.layout.dep)), jnp.float32)
-        out["alpha"] = conditional.beta_conditional_draws(
-            key_alpha, out["alpha_mean"], out["alpha_concentration"], _eps_draws(out, eps, int(num_draws)), no_data,
-            jnp.zeros((num_p,), jnp.int32), data.layout, data.nodes)
+        a, b = (np.asarray(v, np.float64)[:, None] for v in beta_params(out["alpha_mean"], out["alpha_concentration"]))
+        rng = np.random.default_rng(np.asarray(jax.random.key_data(key_alpha)).astype(np.uint32).tolist())
+        out["alpha"] = rng.beta(a, b, size=(int(num_draws), num_p)).astype(np.float32)
     return out
 
 
@@ -201,7 +202,7 @@ def describe(data: BamData, sessions, task, *, k=3, alpha_prior="hierarchical", 
             "class_counts": np.asarray(data.class_counts),
             "human_action_label": np.asarray(task.human_actions, str),
         },
-        "coords": {"step": np.char.add(np.char.add(step_session, "/"), t_idx.astype(str)),
+        "coords": {"step": step_labels(step_session, t_idx),
                    "human_action_code": np.arange(len(task.human_actions))},
         "dims": {"human_action": ["step"], "step_session": ["step"], "step_participant": ["step"], "step_t": ["step"],
                  "class_counts": ["participant", "step_class"], "human_action_label": ["human_action_code"]},

@@ -30,7 +30,7 @@ from jax.scipy.special import logsumexp
 from coadapt.errors import ImpossibleObservation, InputError
 from coadapt.models import habit, habit_model as hm
 from coadapt.models.quadrature import Nodes, beta_log_weights, beta_params, chunked_draws, quadrature_nodes
-from coadapt.models.registry import HumanModel, Option
+from coadapt.models.registry import HumanModel, Option, step_labels
 
 
 class HabitData(NamedTuple):
@@ -261,7 +261,7 @@ def describe(data: HabitData, sessions, task, *, eta_prior="hierarchical", ratio
             "q_h": np.asarray(data.q_h, np.float32),
             "human_action_label": np.asarray(task.human_actions, str),
         },
-        "coords": {"step": np.char.add(np.char.add(step_session, "/"), data.step_t.astype(str)),
+        "coords": {"step": step_labels(step_session, data.step_t),
                    "state": np.asarray(task.state_labels, str),
                    "human_action_code": np.arange(len(task.human_actions))},
         "dims": {"human_action": ["step"], "step_session": ["step"], "step_participant": ["step"], "step_t": ["step"],

@@ -22,10 +22,30 @@ fixed prior (the value is the same for every draw).
 
 from __future__ import annotations
 
+import numpy as np
+
 from importlib import metadata
 from typing import Any, Callable, NamedTuple
 
 ENTRY_POINT_GROUP = "coadapt.models"
+
+
+STEP_LABELS_MAX = 10**6
+"""Past this many logged steps the ``step`` coordinate is positions, not ``"<session>/<t>"``
+labels: millions of string labels make every reader build a string index (seconds per million);
+``constant_data``'s ``step_session`` and ``step_t`` then say where each step is."""
+
+
+def step_labels(step_session, step_t) -> np.ndarray:
+    """The ``step`` coordinate of a fit's step-indexed groups (`HumanModel.describe`'s ``coords``).
+
+    Example:
+      >>> step_labels(np.array(["s1", "s1", "s2"]), np.array([0, 1, 0])).tolist()
+      ['s1/0', 's1/1', 's2/0']
+    """
+    if len(step_t) > STEP_LABELS_MAX:
+        return np.arange(len(step_t))
+    return np.char.add(np.char.add(np.asarray(step_session).astype(str), "/"), np.asarray(step_t).astype(str))
 
 
 class Option(NamedTuple):
