@@ -12,6 +12,8 @@ Letters: E episodes, T steps, X observed states, Y hidden values, A actions, N n
 
 from __future__ import annotations
 
+import sys
+import time
 from functools import partial
 from typing import NamedTuple
 
@@ -130,9 +132,6 @@ under a few seconds. Two batch sizes: at most two compilations."""
 
 
 def _batched(model, arrays, static, keys, horizon, time_limit, progress, label):
-    import sys
-    import time
-
     total, start, done, parts = keys.shape[0], time.perf_counter(), 0, []
     size, calls = min(FIRST_BATCH, total), 0
     while done < total:
