@@ -117,10 +117,15 @@ def test_prior_draws_option(logs):
     assert "prior" not in _quiet(fit, logs, TASK, prior_draws=0, **FAST).groups()
 
 
-@pytest.mark.parametrize("chunk,read", [(None, None), (2, 5), (3, 3)])
-def test_chunked_summary_is_the_whole_summary(logs, monkeypatch, chunk, read):
+@pytest.fixture(scope="module")
+def fitted(logs):
     post = _quiet(fit, logs, TASK, **FAST)
-    whole = summary(post)
+    return post, summary(post)
+
+
+@pytest.mark.parametrize("chunk,read", [(None, None), (2, 5), (3, 3)])
+def test_chunked_summary_is_the_whole_summary(fitted, monkeypatch, chunk, read):
+    post, whole = fitted
     per = post.posterior.sizes["chain"] * post.posterior.sizes["draw"]
     if chunk is None:
         monkeypatch.setattr(summary_mod, "CHUNK_VALUES", 250)  # a few participants per chunk
@@ -134,6 +139,7 @@ def test_chunked_summary_is_the_whole_summary(logs, monkeypatch, chunk, read):
     np.testing.assert_allclose(chunked.values, whole.values, rtol=1e-12)
 
 
+@pytest.mark.slow  # two fits of each model, about 35 s each
 @pytest.mark.parametrize("model,task_name,options", [("habit", "recipe", {}), ("types", "place-and-drill", {})])
 def test_other_models_stream_the_same(tmp_path, model, task_name, options):
     from coadapt.tasks import get_task

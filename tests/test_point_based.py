@@ -251,3 +251,43 @@ def test_hallway_sized_auto_goes_point_based_with_estimate_and_progress(tmp_path
     report = json.loads(captured.out)
     assert report["method"] == "point" and report["lower_bound"] <= report["upper_bound"]
     assert "point-based estimate" in captured.err and "[coadapt solve/point] round" in captured.err
+
+
+@pytest.mark.parametrize("wanted,slots", [(None, 8), ([10], 16), ([27], 64)])
+def test_lower_set_grows_to_hold_what_a_round_wanted_to_add(wanted, slots):
+    """A set that filled in the middle of a round dropped that round's later improvements: it
+    grows until the alphas the round wanted to add fit beside the ones pruning keeps."""
+    from coadapt.planning.point_based import _make_room
+
+    num_y, n = 6, 8
+    eye = np.eye(num_y)  # alpha i is best at its witness belief e_i: pruning keeps all six
+    lower = LowerSet(jnp.asarray(np.concatenate([eye, np.zeros((n - num_y, num_y))])[None]), jnp.zeros((1, n), jnp.int32),
+                     jnp.asarray([num_y], jnp.int32), jnp.asarray(np.concatenate([eye, np.zeros((n - num_y, num_y))])[None]))
+    upper = UpperSet(jnp.zeros((1, n, num_y)), jnp.zeros((1, n)), jnp.zeros(1, jnp.int32), jnp.zeros((1, n, num_y)),
+                     jnp.zeros((1, n)), jnp.ones((1, 2, num_y)), jnp.ones((1, num_y)))
+    b0 = jnp.full(num_y, 1.0 / num_y)
+    grown, _ = _make_room(lower, upper, jnp.asarray([0]), b0, 1 << 10, 256, None if wanted is None else np.asarray(wanted))
+    assert grown.vectors.shape[1] == slots and int(grown.count[0]) == num_y
+    np.testing.assert_array_equal(np.asarray(grown.vectors[0, :num_y]), eye)
+    assert not np.asarray(grown.vectors[0, num_y:]).any()
+
+
+def test_point_solution_saves_and_loads_with_its_sets(tmp_path):
+    from coadapt.planning import alpha_policy
+    from coadapt.planning.point_based import PointBounds
+    from coadapt.planning.store import load_solution, save_solution
+
+    m = tiger_momdp(discount=0.75)
+    sol = solve(m, method="point", time_limit=5, progress=False)
+    save_solution(sol, m, tmp_path / "tiger.npz")
+    back = load_solution(tmp_path / "tiger.npz")
+    assert back.method == "point" and isinstance(back.nodes, PointBounds)
+    assert isinstance(back.nodes.lower, LowerSet) and isinstance(back.nodes.upper, UpperSet)
+    assert back.nodes.rounds == sol.nodes.rounds and back.lower_bound == sol.lower_bound
+    for a, b in zip(jax.tree_util.tree_leaves(sol.nodes), jax.tree_util.tree_leaves(back.nodes)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    pol, pol_back = alpha_policy(sol, m), alpha_policy(back, m)
+    state = pol.init()
+    for obs in (0, 1, 1, 0):  # listen and hear left, right, right, left
+        assert int(pol.act(state, 0)) == int(pol_back.act(state, 0))
+        state = pol.update(state, 0, 0, 0, obs)

@@ -121,22 +121,44 @@ def upper_value(upper: UpperSet, x, b):
     return sawtooth(b, upper.q[x], upper.corner[x], upper.inv[x], upper.excess[x])
 
 
-def _successor_bounds(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
-    """At every ``(a, k, o)`` of ``(x, b)``: ``beta [A, K, O, Y]``, lower values and best alpha slots ``[A, K, O]``, upper values."""
-    beta = successor_beliefs(t, x, b)
+def _lower_successors(t: PointTables, lower: LowerSet, x, beta):
+    """The lower set at every successor ``beta [A, K, O, Y]`` of ``x``: best values and alpha slots ``[A, K, O]``."""
     num_x, n, _ = lower.vectors.shape
     if num_x == 1:  # one alpha set for every successor: a plain matrix product
         score = jnp.einsum("akoy,ny->akon", beta, lower.vectors[0])
         live = jnp.arange(n) < lower.count[0]
-        saw = sawtooth(beta, upper.q[0], upper.corner[0], upper.inv[0], upper.excess[0])
     else:
         xs = t.successor[x]  # [A, K]
         score = jnp.einsum("akoy,akny->akon", beta, lower.vectors[xs])
         live = (jnp.arange(n) < lower.count[xs][..., None])[:, :, None, :]
-        saw = sawtooth(beta, upper.q[xs][:, :, None], upper.corner[xs][:, :, None], upper.inv[xs][:, :, None],
-                       upper.excess[xs][:, :, None])
     score = jnp.where(live, score, -jnp.inf)
-    return beta, score.max(-1), jnp.argmax(score, -1), saw
+    return score.max(-1), jnp.argmax(score, -1)
+
+
+def _upper_successors(t: PointTables, upper: UpperSet, x, beta):
+    """The sawtooth upper bound at every successor ``beta [A, K, O, Y]`` of ``x``: ``[A, K, O]``."""
+    if upper.q.shape[0] == 1:
+        return sawtooth(beta, upper.q[0], upper.corner[0], upper.inv[0], upper.excess[0])
+    xs = t.successor[x]
+    return sawtooth(beta, upper.q[xs][:, :, None], upper.corner[xs][:, :, None], upper.inv[xs][:, :, None],
+                    upper.excess[xs][:, :, None])
+
+
+def _successor_bounds(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
+    """At every ``(a, k, o)`` of ``(x, b)``: ``beta [A, K, O, Y]``, lower values and best alpha slots ``[A, K, O]``, upper values."""
+    beta = successor_beliefs(t, x, b)
+    lo, best = _lower_successors(t, lower, x, beta)
+    return beta, lo, best, _upper_successors(t, upper, x, beta)
+
+
+def _backed_up_alphas(t: PointTables, lower: LowerSet, x, best):
+    """``[A, Y]``: for each action, its reward plus the discounted stored alphas ``best [A, K, O]`` of the successors."""
+    if lower.vectors.shape[0] == 1:
+        chosen = lower.vectors[0][best]  # [A, K, O, Y]
+    else:
+        chosen = jnp.take_along_axis(lower.vectors[t.successor[x]], best[..., None], axis=2)  # [A, K, O, Y]
+    g = jnp.einsum("akyo,akoy->aky", t.obs[x], chosen)
+    return t.reward[x] + t.discount * back_project(t, x, g)
 
 
 @jax.jit
@@ -149,12 +171,7 @@ def backup(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
       ``b``, and the Bellman backup of the upper bound at ``b``.
     """
     beta, _, best, saw = _successor_bounds(t, lower, upper, x, b)
-    if lower.vectors.shape[0] == 1:
-        chosen = lower.vectors[0][best]  # [A, K, O, Y]
-    else:
-        chosen = jnp.take_along_axis(lower.vectors[t.successor[x]], best[..., None], axis=2)  # [A, K, O, Y]
-    g = jnp.einsum("akyo,akoy->aky", t.obs[x], chosen)
-    alphas = t.reward[x] + t.discount * back_project(t, x, g)  # [A, Y]
+    alphas = _backed_up_alphas(t, lower, x, best)  # [A, Y]
     values = alphas @ b
     a = jnp.argmax(values)
     q_up = t.reward[x] @ b + t.discount * saw.sum(axis=(1, 2))
@@ -205,6 +222,7 @@ class _Round(NamedTuple):
     lower_bound: jax.Array  # [] at the root
     upper_bound: jax.Array  # []
     overflow: jax.Array  # bool []: some insertion found its set full
+    wanted: jax.Array  # int32 [X]: alphas the round tried to add to each state's set
     visited: jax.Array  # int32 []: beliefs backed up
 
 
@@ -264,6 +282,11 @@ def _first_of_duplicates(x, b):
     return ~earlier.any(axis=1)
 
 
+def _per_state(xs, keep, num_x: int):
+    """int32 ``[X]``: how many of ``keep`` fall in each observed state."""
+    return jnp.zeros(num_x, jnp.int32).at[xs].add(keep.astype(jnp.int32))
+
+
 @partial(jax.jit, static_argnames=("num", "depth", "explore"))
 def _round(t: PointTables, lower: LowerSet, upper: UpperSet, key, starts, weights, b0, num: int, depth: int,
            explore: float = 0.1) -> _Round:
@@ -273,20 +296,22 @@ def _round(t: PointTables, lower: LowerSet, upper: UpperSet, key, starts, weight
     xs, bs, live = _trajectories(t, lower, upper, key, starts, logits, b0, eps, num, depth, explore)
 
     def back(carry, inputs):
-        lo, up, over = carry
+        lo, up, over, wanted = carry
         x, b, keep = inputs
         alpha, act, lval, uval = jax.vmap(lambda xi, bi: backup(t, lo, up, xi, bi))(x, b)
         cur_lo = jax.vmap(lambda xi, bi: lower_value(lo, xi, bi)[0])(x, b)
         cur_up = jax.vmap(lambda xi, bi: upper_value(up, xi, bi))(x, b)
         scale = 1e-6 * (1.0 + jnp.abs(cur_lo))
         keep = keep & _first_of_duplicates(x, b)
-        lo, o1 = insert_lower(lo, x, alpha, act, b, keep & (lval > cur_lo + scale))
+        add = keep & (lval > cur_lo + scale)
+        lo, o1 = insert_lower(lo, x, alpha, act, b, add)
         up, o2 = insert_upper(up, x, b, uval, keep & (uval < cur_up - scale))
-        return (lo, up, over | o1 | o2), None
+        return (lo, up, over | o1 | o2, wanted + _per_state(x, add, wanted.shape[0])), None
 
-    (lower, upper, over), _ = jax.lax.scan(back, (lower, upper, jnp.asarray(False)), (xs, bs, live), reverse=True)
+    start = (lower, upper, jnp.asarray(False), jnp.zeros(lower.count.shape[0], jnp.int32))
+    (lower, upper, over, wanted), _ = jax.lax.scan(back, start, (xs, bs, live), reverse=True)
     lb, ub, _ = _root_bounds(lower, upper, starts, weights, b0)
-    return _Round(lower, upper, lb, ub, over, live.sum().astype(jnp.int32))
+    return _Round(lower, upper, lb, ub, over, wanted, live.sum().astype(jnp.int32))
 
 
 # --- capacity: pruning and growing -------------------------------------------------------------
@@ -323,16 +348,19 @@ def _resize(a: np.ndarray, size: int, fill=0.0) -> np.ndarray:
     return np.concatenate([a, pad], axis=1)
 
 
-def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max_upper: int):
+def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max_upper: int, wanted=None):
     """Prune unwitnessed alphas, and the upper points that lower the bound least once ``max_upper``
-    slots are full; double a set's slots when a quarter of them is not free.
+    slots are full; double a set's slots when a quarter of them is not free, and the lower
+    set's until it has room for the alphas the last round wanted to add (``wanted [X]``: a
+    set that fills in the middle of a round drops the rest of the round's improvements).
 
     Dropping upper points keeps the bound certified (any subset of valid points gives one);
     the root's best bound so far is kept by the caller."""
     keep = np.asarray(_witnessed(lower, upper, starts, b0))
     count, (vec, act, bel) = _compact(keep, np.asarray(lower.vectors), np.asarray(lower.actions), np.asarray(lower.beliefs))
     n = vec.shape[1]
-    if count.max() > 0.75 * n and n < max_slots:
+    need = count + (0 if wanted is None else np.asarray(wanted))
+    while (count.max() > 0.75 * n or need.max() > n) and n < max_slots:
         n *= 2
     lower = LowerSet(jnp.asarray(_resize(vec, n)), jnp.asarray(_resize(act, n, 0)), jnp.asarray(count), jnp.asarray(_resize(bel, n)))
     m = upper.beliefs.shape[1]
@@ -498,7 +526,7 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
         history.append((now, lb, ub))
         full = max(int(np.asarray(lower.count).max()) / lower.vectors.shape[1], int(np.asarray(upper.count).max()) / upper.beliefs.shape[1])
         if bool(r.overflow) or full > 0.75:
-            lower, upper = _make_room(lower, upper, starts, b0, max_slots, max_upper)
+            lower, upper = _make_room(lower, upper, starts, b0, max_slots, max_upper, r.wanted)
         if progress and (now - last_print >= progress_every or _closed(lb, ub, gap_tol)):
             last_print = now
             print(f"[coadapt solve/point] round {rounds:5d}  {now:7.1f} s  alphas {int(np.asarray(lower.count).sum()):6d}  "

@@ -10,8 +10,9 @@ from coadapt._atomic import atomic_path
 def save_solution(solution, momdp, path) -> None:
     """Write ``solution`` (and the MOMDP's labels) to ``path`` atomically.
 
-    Every field becomes an array: nested NamedTuples (the lattice or grid) are stored as
-    ``nodes.<field>``, strings as unicode arrays; nothing is pickled.
+    Every field becomes an array: nested NamedTuples (the lattice, the grid, or the
+    point-based sets) are stored as ``nodes.<field>`` (``nodes.lower.vectors``, ...) with
+    their type's name beside them, strings as unicode arrays; nothing is pickled.
 
     Example:
       >>> import tempfile, os
@@ -24,15 +25,7 @@ def save_solution(solution, momdp, path) -> None:
       True
     """
     arrays = {}
-    for name, value in solution._asdict().items():
-        if value is None:
-            continue
-        if hasattr(value, "_asdict"):
-            arrays[f"{name}.__type__"] = np.array(type(value).__name__)
-            for sub, v in value._asdict().items():
-                arrays[f"{name}.{sub}"] = np.asarray(v)
-        else:
-            arrays[name] = np.asarray(value)
+    _flatten(solution, "", arrays)
     for name in ("state_labels", "action_labels", "hidden_labels", "observation_labels"):
         labels = getattr(momdp, name, ())
         if labels:
@@ -42,22 +35,43 @@ def save_solution(solution, momdp, path) -> None:
             np.savez_compressed(f, **arrays)
 
 
-def load_solution(path):
-    """Read a `Solution` written by `save_solution`."""
-    from coadapt.planning.lattice import Lattice
-    from coadapt.planning.solve import BeliefGrid, Solution
+def _flatten(value, prefix: str, arrays: dict) -> None:
+    for name, v in value._asdict().items():
+        if v is None:
+            continue
+        if hasattr(v, "_asdict"):
+            arrays[f"{prefix}{name}.__type__"] = np.array(type(v).__name__)
+            _flatten(v, f"{prefix}{name}.", arrays)
+        else:
+            arrays[f"{prefix}{name}"] = np.asarray(v)
 
-    types = {"Lattice": Lattice, "BeliefGrid": BeliefGrid}
-    with np.load(path, allow_pickle=False) as data:
-        files = dict(data.items())
+
+def _types() -> dict:
+    from coadapt.planning.lattice import Lattice
+    from coadapt.planning.point_based import LowerSet, PointBounds, UpperSet
+    from coadapt.planning.solve import BeliefGrid
+
+    return {cls.__name__: cls for cls in (Lattice, BeliefGrid, PointBounds, LowerSet, UpperSet)}
+
+
+def _build(cls, prefix: str, files: dict, types: dict):
     fields = {}
-    for name in Solution._fields:
-        if f"{name}.__type__" in files:
-            cls = types[str(files[f"{name}.__type__"])]
-            fields[name] = cls(**{f: files[f"{name}.{f}"] for f in cls._fields if f"{name}.{f}" in files})
-        elif name in files:
-            v = files[name]
+    for name in cls._fields:
+        key = f"{prefix}{name}"
+        if f"{key}.__type__" in files:
+            fields[name] = _build(types[str(files[f"{key}.__type__"])], f"{key}.", files, types)
+        elif key in files:
+            v = files[key]
             fields[name] = v.item() if v.ndim == 0 else v
         else:
             fields[name] = None
-    return Solution(**fields)
+    return cls(**fields)
+
+
+def load_solution(path):
+    """Read a `Solution` written by `save_solution` (lattice, grid or point-based)."""
+    from coadapt.planning.solve import Solution
+
+    with np.load(path, allow_pickle=False) as data:
+        files = dict(data.items())
+    return _build(Solution, "", files, _types())
