@@ -91,7 +91,7 @@ def random_sets(m, rng, q, n_alpha=3, n_points=3, slots=8):
     num_x, num_y = m.num_states, m.num_hidden
     alphas = [rng.uniform(-2, 2, (rng.integers(1, n_alpha + 1), num_y)) for _ in range(num_x)]
     lower = LowerSet(jnp.zeros((num_x, slots, num_y)), jnp.zeros((num_x, slots), jnp.int32), jnp.zeros(num_x, jnp.int32),
-                     jnp.zeros((num_x, slots, num_y)))
+                     jnp.zeros((num_x, slots, num_y)), jnp.full((num_x, slots, m.num_branches, m.num_observations), -1, jnp.int32))
     for x, al in enumerate(alphas):
         lower, _ = insert_lower(lower, jnp.full(len(al), x), jnp.asarray(al), jnp.zeros(len(al), jnp.int32),
                                 jnp.full((len(al), num_y), 1.0 / num_y), jnp.ones(len(al), bool))
@@ -262,11 +262,13 @@ def test_lower_set_grows_to_hold_what_a_round_wanted_to_add(wanted, slots):
     num_y, n = 6, 8
     eye = np.eye(num_y)  # alpha i is best at its witness belief e_i: pruning keeps all six
     lower = LowerSet(jnp.asarray(np.concatenate([eye, np.zeros((n - num_y, num_y))])[None]), jnp.zeros((1, n), jnp.int32),
-                     jnp.asarray([num_y], jnp.int32), jnp.asarray(np.concatenate([eye, np.zeros((n - num_y, num_y))])[None]))
+                     jnp.asarray([num_y], jnp.int32), jnp.asarray(np.concatenate([eye, np.zeros((n - num_y, num_y))])[None]),
+                     jnp.full((1, n, 1, 1), -1, jnp.int32))
     upper = UpperSet(jnp.zeros((1, n, num_y)), jnp.zeros((1, n)), jnp.zeros(1, jnp.int32), jnp.zeros((1, n, num_y)),
                      jnp.zeros((1, n)), jnp.ones((1, 2, num_y)), jnp.ones((1, num_y)))
     b0 = jnp.full(num_y, 1.0 / num_y)
-    grown, _ = _make_room(lower, upper, jnp.asarray([0]), b0, 1 << 10, 256, None if wanted is None else np.asarray(wanted))
+    grown, _ = _make_room(lower, upper, jnp.asarray([0]), b0, 1 << 10, 256, None if wanted is None else np.asarray(wanted),
+                          np.zeros((1, 2, 1), np.int32))
     assert grown.vectors.shape[1] == slots and int(grown.count[0]) == num_y
     np.testing.assert_array_equal(np.asarray(grown.vectors[0, :num_y]), eye)
     assert not np.asarray(grown.vectors[0, num_y:]).any()
@@ -291,3 +293,46 @@ def test_point_solution_saves_and_loads_with_its_sets(tmp_path):
     for obs in (0, 1, 1, 0):  # listen and hear left, right, right, left
         assert int(pol.act(state, 0)) == int(pol_back.act(state, 0))
         state = pol.update(state, 0, 0, 0, obs)
+
+
+def test_pruning_keeps_every_alpha_a_kept_plan_continues_with():
+    """Alphas best at no stored belief are dropped, but not one that a kept alpha's plan goes on
+    with (else the policy that acts by the best alpha could fall below the lower bound: on
+    RockSample(7, 8) it achieved 18.7 against a bound of 20.7); the slots are renumbered."""
+    from coadapt.planning.point_based import _make_room
+
+    num_y, n = 2, 8
+    # state 0: alpha 0 best at its witness, continuing with slot 2 of state 1; alpha 1 dominated, unreferenced
+    # state 1: alpha 0 unwitnessed and unreferenced; alpha 1 unwitnessed, referenced by slot 2; alpha 2 referenced by state 0's alpha 0
+    vec = np.zeros((2, n, num_y))
+    vec[0, 0], vec[0, 1] = [1.0, 1.0], [0.5, 0.5]
+    vec[1, 0], vec[1, 1], vec[1, 2] = [-5.0, -5.0], [-4.0, -4.0], [3.0, 3.0]
+    succ = np.full((2, n, 1, 1), -1, np.int32)
+    succ[0, 0], succ[1, 2] = 2, 1
+    act = np.zeros((2, n), np.int32)
+    successor = np.asarray([[[1]], [[1]]], np.int32)  # [X, A, K]: every branch goes to state 1
+    bel = np.full((2, n, num_y), 0.5)
+    lower = LowerSet(jnp.asarray(vec), jnp.asarray(act), jnp.asarray([2, 3], jnp.int32), jnp.asarray(bel), jnp.asarray(succ))
+    upper = UpperSet(jnp.zeros((2, n, num_y)), jnp.zeros((2, n)), jnp.zeros(2, jnp.int32), jnp.zeros((2, n, num_y)),
+                     jnp.zeros((2, n)), jnp.ones((2, 1, num_y)), jnp.ones((2, num_y)))
+    # the root in state 1 sees its alpha 2 as best there anyway: put it in state 0
+    kept, _ = _make_room(lower, upper, jnp.asarray([0]), jnp.asarray([0.5, 0.5]), 64, 64, None, successor)
+    assert np.asarray(kept.count).tolist() == [1, 2]
+    np.testing.assert_array_equal(np.asarray(kept.vectors[0, 0]), [1.0, 1.0])
+    # state 1 keeps [-4, -4] (referenced by [3, 3]) and [3, 3], in that order; [-5, -5] goes
+    np.testing.assert_array_equal(np.asarray(kept.vectors[1, :2]), [[-4.0, -4.0], [3.0, 3.0]])
+    assert int(kept.successors[0, 0, 0, 0]) == 1 and int(kept.successors[1, 1, 0, 0]) == 0
+
+
+def test_the_alpha_policy_achieves_the_lower_bound_after_pruning():
+    from coadapt.planning import alpha_policy, evaluate_policy
+
+    m = random_momdp(3, num_x=4, num_a=3, num_k=2, num_y=4, num_o=3, discount=0.9)
+    r = point_based(m, time_limit=20, gap_tol=1e-6, progress=False, trajectories=8, slots=8, max_slots=64, max_upper=16)
+    assert r.bounds.lower.vectors.shape[1] <= 64
+    from coadapt.planning.solve import Solution
+
+    sol = Solution("point", r.bounds.upper.values, None, None, r.lower_bound, r.upper_bound, r.lower_bound,
+                   r.upper_bound - r.lower_bound, r.bounds.rounds, r.seconds, r.bounds)
+    pv = evaluate_policy(m, alpha_policy(sol, m), jax.random.PRNGKey(0), 4096)
+    assert pv.ci95[1] >= r.lower_bound - 1e-4, (pv, r.lower_bound)

@@ -60,12 +60,17 @@ class LowerSet(NamedTuple):
       actions: int32 ``[X, N]`` each vector's first action.
       count: int32 ``[X]`` vectors in use.
       beliefs: ``[X, N, Y]`` the belief each vector was backed up at (its witness in pruning).
+      successors: int32 ``[X, N, K, O]`` the plan after the first action: for each branch
+        and observation, the slot of the vector it continues with in the set of ``x'_k``
+        (-1: none, at terminal states). Pruning keeps every vector a kept one continues
+        with, so the policy that acts by the best vector achieves at least the lower bound.
     """
 
     vectors: jax.Array
     actions: jax.Array
     count: jax.Array
     beliefs: jax.Array
+    successors: jax.Array
 
 
 class UpperSet(NamedTuple):
@@ -170,12 +175,17 @@ def backup(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
       value of "do ``action``, then the best stored plan of each branch"), its value at
       ``b``, and the Bellman backup of the upper bound at ``b``.
     """
+    return _backup(t, lower, upper, x, b)[:4]
+
+
+def _backup(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
+    """`backup` and the plan's continuation: the stored slots ``[K, O]`` it goes on with."""
     beta, _, best, saw = _successor_bounds(t, lower, upper, x, b)
     alphas = _backed_up_alphas(t, lower, x, best)  # [A, Y]
     values = alphas @ b
     a = jnp.argmax(values)
     q_up = t.reward[x] @ b + t.discount * saw.sum(axis=(1, 2))
-    return alphas[a], a.astype(jnp.int32), values[a], q_up.max()
+    return alphas[a], a.astype(jnp.int32), values[a], q_up.max(), best[a].astype(jnp.int32)
 
 
 # --- growing the sets --------------------------------------------------------------------------
@@ -191,11 +201,16 @@ def _slots(count, xs, keep, capacity):
     return jnp.where(ok, slot, capacity), ok, jnp.minimum(count + onehot.sum(0), capacity).astype(count.dtype)
 
 
-def insert_lower(lower: LowerSet, xs, vectors, actions, beliefs, keep):
-    """Append ``vectors [T, Y]`` backed up at ``beliefs [T, Y]`` (where ``keep``) to the sets of ``xs [T]``; ``(set, overflowed)``."""
+def insert_lower(lower: LowerSet, xs, vectors, actions, beliefs, keep, successors=None):
+    """Append ``vectors [T, Y]`` backed up at ``beliefs [T, Y]`` (where ``keep``) to the sets of ``xs [T]``; ``(set, overflowed)``.
+
+    ``successors [T, K, O]``: each vector's continuation slots (default -1: none)."""
     slot, ok, count = _slots(lower.count, xs, keep, lower.vectors.shape[1])
     put = lambda table, v: table.at[xs, slot].set(v, mode="drop")
-    return LowerSet(put(lower.vectors, vectors), put(lower.actions, actions), count, put(lower.beliefs, beliefs)), jnp.any(keep & ~ok)
+    if successors is None:
+        successors = jnp.full((xs.shape[0],) + lower.successors.shape[2:], -1, jnp.int32)
+    return LowerSet(put(lower.vectors, vectors), put(lower.actions, actions), count, put(lower.beliefs, beliefs),
+                    put(lower.successors, successors)), jnp.any(keep & ~ok)
 
 
 def _point_tables(beliefs, values, corner):
@@ -298,13 +313,13 @@ def _round(t: PointTables, lower: LowerSet, upper: UpperSet, key, starts, weight
     def back(carry, inputs):
         lo, up, over, wanted = carry
         x, b, keep = inputs
-        alpha, act, lval, uval = jax.vmap(lambda xi, bi: backup(t, lo, up, xi, bi))(x, b)
+        alpha, act, lval, uval, plan = jax.vmap(lambda xi, bi: _backup(t, lo, up, xi, bi))(x, b)
         cur_lo = jax.vmap(lambda xi, bi: lower_value(lo, xi, bi)[0])(x, b)
         cur_up = jax.vmap(lambda xi, bi: upper_value(up, xi, bi))(x, b)
         scale = 1e-6 * (1.0 + jnp.abs(cur_lo))
         keep = keep & _first_of_duplicates(x, b)
         add = keep & (lval > cur_lo + scale)
-        lo, o1 = insert_lower(lo, x, alpha, act, b, add)
+        lo, o1 = insert_lower(lo, x, alpha, act, b, add, plan)
         up, o2 = insert_upper(up, x, b, uval, keep & (uval < cur_up - scale))
         return (lo, up, over | o1 | o2, wanted + _per_state(x, add, wanted.shape[0])), None
 
@@ -348,21 +363,52 @@ def _resize(a: np.ndarray, size: int, fill=0.0) -> np.ndarray:
     return np.concatenate([a, pad], axis=1)
 
 
-def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max_upper: int, wanted=None):
+def _continued(keep: np.ndarray, lower: LowerSet, successor: np.ndarray) -> np.ndarray:
+    """``keep [X, N]`` and every vector a kept vector's plan continues with, transitively."""
+    keep = keep.copy()
+    succ, act = np.asarray(lower.successors), np.asarray(lower.actions)
+    frontier = keep
+    while frontier.any():
+        xs, ns = np.nonzero(frontier)
+        slots = succ[xs, ns]  # [F, K, O]
+        nx = np.broadcast_to(successor[xs, act[xs, ns]][:, :, None], slots.shape)  # [F, K, O]
+        hit = np.zeros_like(keep)
+        hit[nx[slots >= 0], slots[slots >= 0]] = True
+        frontier = hit & ~keep
+        keep |= hit
+    return keep
+
+
+def _renumber(keep: np.ndarray, lower: LowerSet, successor: np.ndarray) -> np.ndarray:
+    """The continuation slots ``[X, N, K, O]`` as they will read once the kept vectors move to the front."""
+    new = np.cumsum(keep, axis=1) - 1  # [X, N] each kept vector's new slot
+    succ, act = np.asarray(lower.successors), np.asarray(lower.actions)
+    nx = np.broadcast_to(successor[np.arange(succ.shape[0])[:, None], act][..., None], succ.shape)  # [X, N, K, O]
+    return np.where(succ >= 0, new[nx, np.maximum(succ, 0)], -1).astype(np.int32)
+
+
+def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max_upper: int, wanted=None,
+               successor=None):
     """Prune unwitnessed alphas, and the upper points that lower the bound least once ``max_upper``
     slots are full; double a set's slots when a quarter of them is not free, and the lower
     set's until it has room for the alphas the last round wanted to add (``wanted [X]``: a
     set that fills in the middle of a round drops the rest of the round's improvements).
 
-    Dropping upper points keeps the bound certified (any subset of valid points gives one);
-    the root's best bound so far is kept by the caller."""
-    keep = np.asarray(_witnessed(lower, upper, starts, b0))
-    count, (vec, act, bel) = _compact(keep, np.asarray(lower.vectors), np.asarray(lower.actions), np.asarray(lower.beliefs))
+    An alpha is dropped only when no kept alpha's plan continues with it (``successor
+    [X, A, K]``, the MOMDP's next observed states), so the policy that acts by the best
+    alpha still achieves at least the lower bound. Dropping upper points keeps the bound
+    certified (any subset of valid points gives one); the root's best bound so far is kept
+    by the caller."""
+    keep = _continued(np.asarray(_witnessed(lower, upper, starts, b0)), lower, np.asarray(successor))
+    succ = _renumber(keep, lower, np.asarray(successor))
+    count, (vec, act, bel, succ) = _compact(keep, np.asarray(lower.vectors), np.asarray(lower.actions),
+                                            np.asarray(lower.beliefs), succ)
     n = vec.shape[1]
     need = count + (0 if wanted is None else np.asarray(wanted))
     while (count.max() > 0.75 * n or need.max() > n) and n < max_slots:
         n *= 2
-    lower = LowerSet(jnp.asarray(_resize(vec, n)), jnp.asarray(_resize(act, n, 0)), jnp.asarray(count), jnp.asarray(_resize(bel, n)))
+    lower = LowerSet(jnp.asarray(_resize(vec, n)), jnp.asarray(_resize(act, n, 0)), jnp.asarray(count), jnp.asarray(_resize(bel, n)),
+                     jnp.asarray(_resize(succ, n, -1)))
     m = upper.beliefs.shape[1]
     count = np.asarray(upper.count)
     if count.max() > 0.75 * m and m < min(max_slots, max_upper):
@@ -391,26 +437,24 @@ def _initial_sets(m: MOMDP, t: PointTables, num_slots: int):
     pols = np.repeat(np.arange(num_a)[:, None], num_x, 1)
     q_mdp, vals = known_state_values(t, jnp.asarray(pols, jnp.int32), tol=tol)
     vals = np.asarray(vals)  # [J, X, Y]
-    # keep, per state, the policies best at the uniform belief or (start state) at the initial belief
-    witness = np.stack([np.full(num_y, 1.0 / num_y), np.asarray(m.initial_belief, np.float64)])  # [2, Y]
-    best = np.argmax(np.einsum("jxy,wy->xwj", vals, witness), axis=-1)  # [X, 2]
-    n = max(num_slots, 4)
+    # every blind policy at every state, in slot j: its plan continues with slot j of each successor's set
+    n = max(num_slots, 4, 2 * num_a)
     vec = np.zeros((num_x, n, num_y))
-    act = np.zeros((num_x, n), np.int32)
-    bel = np.zeros((num_x, n, num_y))
-    count = np.zeros(num_x, np.int32)
-    for x in range(num_x):
-        chosen = [(best[x, 0], 0)] if x != int(m.initial_state) else list(dict(zip(best[x].tolist(), range(2))).items())
-        for j, w in chosen:
-            vec[x, count[x]] = vals[j, x]
-            act[x, count[x]] = pols[j, x]
-            bel[x, count[x]] = witness[w]
-            count[x] += 1
+    vec[:, :num_a] = np.moveaxis(vals, 0, 1)
     vec[np.asarray(m.terminal)] = 0.0
+    act = np.zeros((num_x, n), np.int32)
+    act[:, :num_a] = np.arange(num_a)
+    bel = np.zeros((num_x, n, num_y))
+    bel[:, :num_a] = 1.0 / num_y
+    num_k, num_o = t.successor.shape[2], t.obs.shape[-1]
+    succ = np.full((num_x, n, num_k, num_o), -1, np.int32)
+    succ[:, :num_a] = np.arange(num_a)[None, :, None, None]
+    succ[np.asarray(m.terminal)] = -1
+    count = np.full(num_x, num_a, np.int32)
     q, _, _ = fast_informed_bound(t, q_mdp, tol=tol)
     corner = q.max(axis=1)
     dtype = t.reward.dtype
-    lower = LowerSet(jnp.asarray(vec, dtype), jnp.asarray(act), jnp.asarray(count), jnp.asarray(bel, dtype))
+    lower = LowerSet(jnp.asarray(vec, dtype), jnp.asarray(act), jnp.asarray(count), jnp.asarray(bel, dtype), jnp.asarray(succ))
     upper = UpperSet(jnp.zeros((num_x, n, num_y), dtype), jnp.zeros((num_x, n), dtype), jnp.zeros(num_x, jnp.int32),
                      jnp.zeros((num_x, n, num_y), dtype), jnp.zeros((num_x, n), dtype), q, corner)
     return lower, upper
@@ -526,7 +570,7 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
         history.append((now, lb, ub))
         full = max(int(np.asarray(lower.count).max()) / lower.vectors.shape[1], int(np.asarray(upper.count).max()) / upper.beliefs.shape[1])
         if bool(r.overflow) or full > 0.75:
-            lower, upper = _make_room(lower, upper, starts, b0, max_slots, max_upper, r.wanted)
+            lower, upper = _make_room(lower, upper, starts, b0, max_slots, max_upper, r.wanted, t.successor)
         if progress and (now - last_print >= progress_every or _closed(lb, ub, gap_tol)):
             last_print = now
             print(f"[coadapt solve/point] round {rounds:5d}  {now:7.1f} s  alphas {int(np.asarray(lower.count).sum()):6d}  "
