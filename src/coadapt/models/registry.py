@@ -22,10 +22,10 @@ fixed prior (the value is the same for every draw).
 
 from __future__ import annotations
 
-import numpy as np
-
 from importlib import metadata
 from typing import Any, Callable, NamedTuple
+
+import numpy as np
 
 ENTRY_POINT_GROUP = "coadapt.models"
 

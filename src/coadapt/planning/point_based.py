@@ -126,44 +126,22 @@ def upper_value(upper: UpperSet, x, b):
     return sawtooth(b, upper.q[x], upper.corner[x], upper.inv[x], upper.excess[x])
 
 
-def _lower_successors(t: PointTables, lower: LowerSet, x, beta):
-    """The lower set at every successor ``beta [A, K, O, Y]`` of ``x``: best values and alpha slots ``[A, K, O]``."""
+def _successor_bounds(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
+    """At every ``(a, k, o)`` of ``(x, b)``: ``beta [A, K, O, Y]``, lower values and best alpha slots ``[A, K, O]``, upper values."""
+    beta = successor_beliefs(t, x, b)
     num_x, n, _ = lower.vectors.shape
     if num_x == 1:  # one alpha set for every successor: a plain matrix product
         score = jnp.einsum("akoy,ny->akon", beta, lower.vectors[0])
         live = jnp.arange(n) < lower.count[0]
+        saw = sawtooth(beta, upper.q[0], upper.corner[0], upper.inv[0], upper.excess[0])
     else:
         xs = t.successor[x]  # [A, K]
         score = jnp.einsum("akoy,akny->akon", beta, lower.vectors[xs])
         live = (jnp.arange(n) < lower.count[xs][..., None])[:, :, None, :]
+        saw = sawtooth(beta, upper.q[xs][:, :, None], upper.corner[xs][:, :, None], upper.inv[xs][:, :, None],
+                       upper.excess[xs][:, :, None])
     score = jnp.where(live, score, -jnp.inf)
-    return score.max(-1), jnp.argmax(score, -1)
-
-
-def _upper_successors(t: PointTables, upper: UpperSet, x, beta):
-    """The sawtooth upper bound at every successor ``beta [A, K, O, Y]`` of ``x``: ``[A, K, O]``."""
-    if upper.q.shape[0] == 1:
-        return sawtooth(beta, upper.q[0], upper.corner[0], upper.inv[0], upper.excess[0])
-    xs = t.successor[x]
-    return sawtooth(beta, upper.q[xs][:, :, None], upper.corner[xs][:, :, None], upper.inv[xs][:, :, None],
-                    upper.excess[xs][:, :, None])
-
-
-def _successor_bounds(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
-    """At every ``(a, k, o)`` of ``(x, b)``: ``beta [A, K, O, Y]``, lower values and best alpha slots ``[A, K, O]``, upper values."""
-    beta = successor_beliefs(t, x, b)
-    lo, best = _lower_successors(t, lower, x, beta)
-    return beta, lo, best, _upper_successors(t, upper, x, beta)
-
-
-def _backed_up_alphas(t: PointTables, lower: LowerSet, x, best):
-    """``[A, Y]``: for each action, its reward plus the discounted stored alphas ``best [A, K, O]`` of the successors."""
-    if lower.vectors.shape[0] == 1:
-        chosen = lower.vectors[0][best]  # [A, K, O, Y]
-    else:
-        chosen = jnp.take_along_axis(lower.vectors[t.successor[x]], best[..., None], axis=2)  # [A, K, O, Y]
-    g = jnp.einsum("akyo,akoy->aky", t.obs[x], chosen)
-    return t.reward[x] + t.discount * back_project(t, x, g)
+    return beta, score.max(-1), jnp.argmax(score, -1), saw
 
 
 @jax.jit
@@ -181,7 +159,12 @@ def backup(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
 def _backup(t: PointTables, lower: LowerSet, upper: UpperSet, x, b):
     """`backup` and the plan's continuation: the stored slots ``[K, O]`` it goes on with."""
     beta, _, best, saw = _successor_bounds(t, lower, upper, x, b)
-    alphas = _backed_up_alphas(t, lower, x, best)  # [A, Y]
+    if lower.vectors.shape[0] == 1:
+        chosen = lower.vectors[0][best]  # [A, K, O, Y]
+    else:
+        chosen = jnp.take_along_axis(lower.vectors[t.successor[x]], best[..., None], axis=2)  # [A, K, O, Y]
+    g = jnp.einsum("akyo,akoy->aky", t.obs[x], chosen)
+    alphas = t.reward[x] + t.discount * back_project(t, x, g)  # [A, Y]
     values = alphas @ b
     a = jnp.argmax(values)
     q_up = t.reward[x] @ b + t.discount * saw.sum(axis=(1, 2))
@@ -387,8 +370,8 @@ def _renumber(keep: np.ndarray, lower: LowerSet, successor: np.ndarray) -> np.nd
     return np.where(succ >= 0, new[nx, np.maximum(succ, 0)], -1).astype(np.int32)
 
 
-def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max_upper: int, wanted=None,
-               successor=None):
+def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max_upper: int, *, successor,
+               wanted=None):
     """Prune unwitnessed alphas, and the upper points that lower the bound least once ``max_upper``
     slots are full; double a set's slots when a quarter of them is not free, and the lower
     set's until it has room for the alphas the last round wanted to add (``wanted [X]``: a
@@ -570,7 +553,7 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
         history.append((now, lb, ub))
         full = max(int(np.asarray(lower.count).max()) / lower.vectors.shape[1], int(np.asarray(upper.count).max()) / upper.beliefs.shape[1])
         if bool(r.overflow) or full > 0.75:
-            lower, upper = _make_room(lower, upper, starts, b0, max_slots, max_upper, r.wanted, t.successor)
+            lower, upper = _make_room(lower, upper, starts, b0, max_slots, max_upper, successor=t.successor, wanted=r.wanted)
         if progress and (now - last_print >= progress_every or _closed(lb, ub, gap_tol)):
             last_print = now
             print(f"[coadapt solve/point] round {rounds:5d}  {now:7.1f} s  alphas {int(np.asarray(lower.count).sum()):6d}  "
