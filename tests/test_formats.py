@@ -351,3 +351,27 @@ def test_pomdpx_errors_name_element(tmp_path, old, new, message):
     assert old in ROVER
     with pytest.raises(FormatError, match=message):
         read_pomdpx(write(tmp_path, "m.pomdpx", ROVER.replace(old, new, 1)))
+
+
+@pytest.mark.parametrize("hidden", ["per-branch", "shared"])
+def test_pomdpx_round_trip_sparse_hidden_moves(tmp_path, rng, hidden):
+    # permutation moves of y (RockSample's sampling is one): written one entry per non-zero
+    m = random_momdp(rng, hidden=hidden)
+    x_n, a_n, k_n, y_n = m.hidden_transition.shape[:4]
+    perms = np.eye(y_n)[np.stack([rng.permutation(y_n) for _ in range(x_n * a_n * (1 if hidden == "shared" else k_n))])]
+    perms = perms.reshape(x_n, a_n, -1, y_n, y_n)
+    m = m._replace(hidden_transition=np.broadcast_to(perms, m.hidden_transition.shape).copy())
+    m = m._replace(hidden_transition=np.where(np.arange(a_n)[None, :, None, None, None] == 0, np.eye(y_n),
+                                              m.hidden_transition))  # action 0 leaves y as it is: 'identity'
+    write_pomdpx(m, tmp_path / "m.pomdpx")
+    text = (tmp_path / "m.pomdpx").read_text()
+    assert "identity" in text
+    assert_same(m, read_pomdpx(tmp_path / "m.pomdpx"))
+
+
+def test_pomdpx_round_trip_rocksample(tmp_path):
+    from coadapt.planning.classic import rocksample_momdp
+
+    m = rocksample_momdp(4, 3)
+    write_pomdpx(m, tmp_path / "rs.pomdpx")
+    assert_same(m, read_pomdpx(tmp_path / "rs.pomdpx"))

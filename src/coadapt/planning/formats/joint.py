@@ -2,8 +2,8 @@
 
 ``flatten_momdp`` turns a MOMDP into the equivalent plain POMDP (``X = 1``, ``K = 1``)
 whose states are the pairs ``(x, y)`` (x-major) and whose observations are the pairs
-``(x', o)``; ``momdp_from_joint`` goes the other way, splitting the joint transition
-``P(x', y' | x, y, a)`` into branches (one per reachable ``x'``).
+``(x', o)``; ``momdp_from_blocks`` goes the other way, splitting the joint transition
+``P(x', y' | x, y, a)`` (one ``(a, x)`` block at a time) into branches (one per reachable ``x'``).
 
 Letters: X observed states, Y hidden values, A actions, K branches, O observations.
 """
@@ -115,12 +115,17 @@ def flatten_momdp(m: MOMDP) -> MOMDP:
     )
 
 
-def momdp_from_joint(trans, obs, reward, belief0, discount, *, static_to_none=True, detect_terminal=False,
-                     state_labels=(), action_labels=(), hidden_labels=(), observation_labels=()) -> MOMDP:
-    """Split joint tables into a MOMDP with one branch per reachable next observed state.
+def momdp_from_blocks(block, obs, reward, belief0, discount, *, static_to_none=True, detect_terminal=False,
+                      state_labels=(), action_labels=(), hidden_labels=(), observation_labels=()) -> MOMDP:
+    """Split joint transition blocks into a MOMDP with one branch per reachable next observed state.
+
+    The joint ``P(x', y' | x, y, a)`` is asked for one ``(a, x)`` at a time and only at the
+    ``x'`` it reaches, so it is never held whole (``A X^2 Y^2`` numbers: 17 GB for
+    RockSample(7,8)).
 
     Args:
-      trans: ``[A, X, Y, X, Y]`` P(x', y' | x, y, a); rows sum to one.
+      block: ``block(a, x)`` -> ``{x': [Y, Y']}`` P(x', y' | x, y, a) for every ``x'`` that
+        some ``y`` reaches (with any others left out); summed over ``x'`` and ``y'``, one.
       obs: ``[A, X, Y, O]`` P(o | x', y', a).
       reward: ``[A, X, Y]`` expected immediate reward.
       belief0: ``[X, Y]`` initial joint belief; its ``x`` part must be a point mass
@@ -136,36 +141,41 @@ def momdp_from_joint(trans, obs, reward, belief0, discount, *, static_to_none=Tr
       transition row is the identity.
     """
     a_n, x_n, y_n = reward.shape
-    px = trans.sum(axis=4)  # [A, X, Y, X']
-    live = px.max(axis=2) > 0  # [A, X, X']
-    k_n = max(1, int(live.sum(axis=2).max()))
-    succ = np.zeros((x_n, a_n, k_n), np.int32)
-    bp = np.zeros((x_n, a_n, k_n, y_n))
-    hid = np.broadcast_to(np.eye(y_n), (x_n, a_n, k_n, y_n, y_n)).copy()
+    eye = np.eye(y_n)
+    parts = {}  # (x, a) -> (next states [n], P(x' | y) [n, Y], hidden rows [n, Y, Y'] or None for identity)
+    loops = np.ones(x_n, bool)
     for x in range(x_n):
         for a in range(a_n):
-            nxt = np.nonzero(live[a, x])[0]
-            n = len(nxt)
-            succ[x, a, :] = nxt[0] if n else x
-            succ[x, a, :n] = nxt
-            p = px[a, x][:, nxt]  # [Y, n]
-            bp[x, a, :n] = p.T
-            block = trans[a, x][:, nxt, :].transpose(1, 0, 2)  # [n, Y, Y']
-            ok = p.T > 0
-            hid[x, a, :n][ok] = block[ok] / p.T[ok][:, None]
+            b = {int(k): np.asarray(v, np.float64) for k, v in block(a, x).items()}
+            nxt = np.array(sorted(k for k, v in b.items() if v.max(initial=0) > 0), np.int64)
+            loops[x] &= x in b and np.allclose(b[x], eye, atol=1e-12)
+            rows = np.stack([b[k] for k in nxt]) if len(nxt) else np.zeros((0, y_n, y_n))  # [n, Y, Y']
+            p = rows.sum(axis=2)  # [n, Y]
+            ok = p > 0
+            hid = np.broadcast_to(eye, rows.shape).copy()
+            hid[ok] = rows[ok] / p[ok][:, None]
+            parts[x, a] = (nxt, p, None if np.allclose(hid, eye, atol=1e-12, rtol=0) else hid)
+    k_n = max(1, max(len(v[0]) for v in parts.values()))
+    succ = np.zeros((x_n, a_n, k_n), np.int32)
+    bp = np.zeros((x_n, a_n, k_n, y_n))
+    static = static_to_none and all(v[2] is None for v in parts.values())
+    hid = None if static else np.broadcast_to(eye, (x_n, a_n, k_n, y_n, y_n)).copy()
+    for (x, a), (nxt, p, rows) in parts.items():
+        n = len(nxt)
+        succ[x, a, :] = nxt[0] if n else x
+        succ[x, a, :n] = nxt
+        bp[x, a, :n] = p
+        if hid is not None and rows is not None:
+            hid[x, a, :n] = rows
     terminal = np.zeros(x_n, bool)
     if detect_terminal:
-        for x in range(x_n):
-            loops = np.allclose(trans[:, x, :, x, :], np.eye(y_n), atol=1e-12)
-            terminal[x] = loops and not np.any(reward[:, x, :])
+        terminal = loops & ~np.any(reward != 0, axis=(0, 2))
     x0 = int(np.argmax(belief0.sum(axis=1)))
-    b = belief0[x0] / belief0[x0].sum()
-    if static_to_none and np.allclose(hid, np.eye(y_n), atol=1e-12, rtol=0):
-        hid = None
+    b0 = belief0[x0] / belief0[x0].sum()
     return MOMDP(successor=succ, branch_prob=bp, observation=np.ascontiguousarray(obs.transpose(1, 0, 2, 3)),
                  reward=np.ascontiguousarray(reward.transpose(1, 0, 2)), terminal=terminal,
                  discount=np.asarray(discount, np.float64), initial_state=np.asarray(x0, np.int32),
-                 initial_belief=b, hidden_transition=hid, state_labels=tuple(state_labels),
+                 initial_belief=b0, hidden_transition=hid, state_labels=tuple(state_labels),
                  action_labels=tuple(action_labels), hidden_labels=tuple(hidden_labels),
                  observation_labels=tuple(observation_labels))
 

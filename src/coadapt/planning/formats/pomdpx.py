@@ -29,15 +29,16 @@ from coadapt._atomic import atomic_path
 from coadapt.planning.formats._io import fmt, names
 from coadapt.planning.formats._tables import read_table
 from coadapt.planning.formats.errors import FormatError
-from coadapt.planning.formats.joint import absorb_terminals, as_numpy, hidden_or_identity, momdp_from_joint
+from coadapt.planning.formats.joint import absorb_terminals, as_numpy, hidden_or_identity, momdp_from_blocks
 from coadapt.planning.momdp import MOMDP
 
 
 def read_pomdpx(path) -> MOMDP:
     """Read a POMDPX file as a MOMDP (fully observed variables -> ``x``, the rest -> ``y``).
 
-    The joint ``P(x', y' | x, y, a)`` (the product of the transition tables) is split into
-    one branch per next observed state ``x'`` reachable from ``(x, a)`` (ascending order),
+    The joint ``P(x', y' | x, y, a)`` (the product of the transition tables, formed one
+    ``(a, x)`` at a time) is split into one branch per next observed state ``x'`` reachable
+    from ``(x, a)`` (ascending order),
     ``K`` the most over ``(x, a)``; ``hidden_transition`` is ``P(y' | x, y, a, x')``, or
     ``None`` when that is the identity everywhere.
 
@@ -124,21 +125,44 @@ def read_pomdpx(path) -> MOMDP:
     a_n, x_n, y_n = size([action]), size(s[0] for s in observed), size(s[0] for s in hidden)
     o_n = size(obs_names)
 
-    def product(tables, out):
-        ops = [x for t in tables for x in (t.values, [axis[n] for n in t.axes])]
+    def product(tables, out, fixed=None):
+        """The product of ``tables`` summed onto the axes ``out``, at the values ``fixed`` (name -> index)."""
+        fixed = fixed or {}
+        ops = []
+        for t in tables:
+            keep = [n for n in t.axes if n not in fixed]
+            ops += [t.values[tuple(fixed.get(n, slice(None)) for n in t.axes)], [axis[n] for n in keep]]
         ops += [x for n in out for x in (np.ones(len(domains[n])), [axis[n]])]
         return np.einsum(*ops, [axis[n] for n in out], optimize=True)
 
-    joint = product(trans, [action] + prev + curr).reshape(a_n, x_n, y_n, x_n, y_n)
-    total = joint.sum(axis=(3, 4))
-    if not np.allclose(total, 1.0, atol=1e-6):
-        fail("<StateTransitionFunction>: the joint next-state distribution does not sum to one "
-             "(a cycle among current-time parents?)")
+    hidden_prev = [s[0] for s in hidden]
+    obs_prev = [s[0] for s in observed]
+    obs_sizes = [len(domains[n]) for n in obs_prev]
+
+    def at(names_, index):  # each variable's value at the flat index over their product
+        return dict(zip(names_, np.unravel_index(index, obs_sizes) if names_ else ()))
+
+    obs_curr = [s[1] for s in observed]
+    hidden_curr = [s[1] for s in hidden]
+
+    def block(a, x):  # {x': P(x', y' | x, y, a) [Y, Y']} at the x' that some y reaches
+        here = {action: a, **at(obs_prev, x)}
+        px = product(trans, hidden_prev + obs_curr, here).reshape(y_n, x_n)
+        if not np.allclose(px.sum(axis=1), 1.0, atol=1e-6):
+            fail("<StateTransitionFunction>: the joint next-state distribution does not sum to one "
+                 "(a cycle among current-time parents?)")
+        return {int(n): product(trans, hidden_prev + hidden_curr, {**here, **at(obs_curr, n)}).reshape(y_n, y_n)
+                for n in np.nonzero(px.max(axis=0) > 0)[0]}
+
     observation = product(obs, [action] + curr + obs_names).reshape(a_n, x_n, y_n, o_n)
     reward = np.zeros((a_n, x_n, y_n))
     for t in rew:
-        uses_next = any(n in curr for n in t.axes)
-        reward += product(trans + [t] if uses_next else [t], [action] + prev).reshape(a_n, x_n, y_n)
+        if any(n in curr for n in t.axes):  # a dependence on the next state, averaged under the transition
+            for a in range(a_n):
+                for x in range(x_n):
+                    reward[a, x] += product(trans + [t], hidden_prev, {action: a, **at(obs_prev, x)}).reshape(y_n)
+        else:
+            reward += product([t], [action] + prev).reshape(a_n, x_n, y_n)
     belief = product(init, prev).reshape(x_n, y_n)
     start = np.nonzero(belief.sum(axis=1) > 1e-12)[0]
     if len(start) != 1:
@@ -148,7 +172,7 @@ def read_pomdpx(path) -> MOMDP:
     def labels(vs):
         return tuple("_".join(c) for c in itertools.product(*[domains[v] for v in vs])) if vs else ()
 
-    return momdp_from_joint(joint, observation, reward, belief, discount, static_to_none=True, detect_terminal=True,
+    return momdp_from_blocks(block, observation, reward, belief, discount, static_to_none=True, detect_terminal=True,
                             state_labels=labels([s[0] for s in observed]), action_labels=tuple(domains[action]),
                             hidden_labels=labels([s[0] for s in hidden]), observation_labels=labels(obs_names))
 
@@ -223,12 +247,12 @@ def write_pomdpx(momdp: MOMDP, path) -> None:
         if np.allclose(hbar, np.eye(y_n), rtol=0, atol=1e-12) and same:
             _cond(stf, "y_1", ["y_0"], [(["-", "-"], "identity")])
         elif same:
-            rows = [([an[a]] + X(x) + ["-", "-"], hbar[x, a]) for a in range(a_n) for x in range(x_n)]
+            rows = [r for a in range(a_n) for x in range(x_n) for r in _square(yn, [an[a]] + X(x), [], hbar[x, a])]
             _cond(stf, "y_1", ["action"] + prev, rows)
         else:
             rows = [(["*", "*", "-", "*", "-"], "identity")]
-            rows += [([an[a], xn[x], "-", xn[succ[x, a, k]], "-"], hid[x, a, k])
-                     for a in range(a_n) for x in range(x_n) for k in range(k_n) if live[x, a, k]]
+            rows += [r for a in range(a_n) for x in range(x_n) for k in range(k_n) if live[x, a, k]
+                     for r in _square(yn, [an[a], xn[x]], [xn[succ[x, a, k]]], hid[x, a, k])]
             _cond(stf, "y_1", ["action"] + prev + ["x_1"], rows)
 
     nxt = (["x_1"] if has_x else []) + (["y_1"] if has_y else [])
@@ -256,6 +280,18 @@ def _cond(parent, var, parents, rows):
     param = ET.SubElement(cp, "Parameter", {"type": "TBL"})
     for inst, table in rows:
         _entry(param, inst, table, "ProbTable")
+
+
+def _square(yn, before, between, matrix):
+    """The entries of one ``P(y_1 | y_0)`` block: ``identity``, one entry per non-zero when it is
+    sparse (RockSample's rock moves: a dense table would be 65,536 numbers per ``(a, x)``), or dense."""
+    y_n = len(yn)
+    if np.allclose(matrix, np.eye(y_n), rtol=0, atol=1e-12):
+        return [(before + ["-"] + between + ["-"], "identity")]
+    nonzero = np.argwhere(matrix != 0)
+    if len(nonzero) * 8 > y_n * y_n:
+        return [(before + ["-"] + between + ["-"], matrix)]
+    return [(before + [yn[i]] + between + [yn[j]], matrix[i, j]) for i, j in nonzero]
 
 
 def _entry(param, inst, table, tag):
