@@ -9,6 +9,10 @@ thesis's figure beside them (``paper``). Each method's ``reliability`` adds to e
 share right, so "of people given p near 0.8, about 80% are right" can be read with its
 uncertainty; ``--table`` also prints it as text on stderr.
 
+``--regime model`` instead simulates from the mixture's own prior (`coadapt.inference.sbc_types.types_reliability`:
+``--studies`` replications of ``--participants`` people with one short sequence each) and bins
+every pair's probability of sharing a type, label-free: calibration where the model is right.
+
 Run: ``python benchmarks/types_accuracy.py [--studies 20] [--participants 18] [--method nuts|svi] [--regime thesis|middle|hard|both]
 [--demonstrations D --deviation E]
 [--fixed-k 2] [--methods hard-em bayes] [--chains 2 --draws 500 --warmup 500] [--svi-steps 1500] [--table]``.
@@ -19,6 +23,8 @@ import json
 import math
 import sys
 import time
+
+import numpy as np
 
 from coadapt.studies.types import accuracy_study
 
@@ -53,12 +59,44 @@ def table(name: str, method: str, rows: list) -> str:
     return "\n".join(lines)
 
 
+def model_reliability(args) -> int:
+    """``--regime model``: pairs' probability of sharing a type against whether they do."""
+    from coadapt.inference.sbc_types import types_reliability
+    from coadapt.studies.types import calibration
+
+    t0 = time.perf_counter()
+    r = types_reliability(num_replications=args.studies, num_participants=args.participants, length=args.length,
+                          warmup=args.warmup, draws=args.draws, seed=args.seed)
+    p_assigned = np.maximum(r.p_same, 1 - r.p_same)  # the forecast "same" or "different", whichever is likelier
+    right = (r.p_same > 0.5) == r.same
+    rows = reliability(calibration(p_assigned, right))
+    # pairs of one replication share its draws, so Wilson's intervals are too narrow: resample replications
+    rng = np.random.default_rng(args.seed)
+    per = p_assigned.reshape(args.studies, -1), right.reshape(args.studies, -1)
+    boot = [calibration(per[0][idx].ravel(), per[1][idx].ravel())
+            for idx in rng.integers(0, args.studies, (1000, args.studies))]
+    for row in rows:
+        shares = [b["share_right"] for one in boot for b in one if b["p"] == row["p"]]
+        row["replication_bootstrap95"] = [round(float(v), 4) for v in np.quantile(shares, [0.025, 0.975])]
+    brier = float(np.mean((r.p_same - r.same) ** 2))
+    print(json.dumps({"regime": "model: the mixture's own prior", "replications": args.studies,
+                      "participants": args.participants, "length": args.length, "pairs": int(r.p_same.size),
+                      "divergences": int(r.divergences.sum()), "brier": round(brier, 4),
+                      "seconds": round(time.perf_counter() - t0, 1), "reliability": rows}), flush=True)
+    if args.table:
+        boot_lines = "".join(f"\n  [{r['p'][0]:.2f}, {r['p'][1]:.2f}) replication bootstrap 95%: "
+                             f"[{r['replication_bootstrap95'][0]:.3f}, {r['replication_bootstrap95'][1]:.3f}]" for r in rows)
+        print(table("model", "bayes (nuts, pairs sharing a type)", rows) + boot_lines + f"\n  Brier {brier:.4f}\n",
+              file=sys.stderr, flush=True)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--studies", type=int, default=20)
     parser.add_argument("--participants", type=int, default=18, help="per study")
     parser.add_argument("--method", choices=["nuts", "svi"], default="nuts", help="the Bayesian mixture's fit")
-    parser.add_argument("--regime", choices=["thesis", "middle", "hard", "custom", "both"], default="both")
+    parser.add_argument("--regime", choices=["thesis", "middle", "hard", "custom", "both", "model"], default="both")
     parser.add_argument("--demonstrations", type=int, default=1, help="--regime custom: per participant")
     parser.add_argument("--deviation", type=float, default=0.1, help="--regime custom: per-step deviation")
     parser.add_argument("--fixed-k", type=int, default=None, help="K for both methods (calibration where BIC/LOO pick 1)")
@@ -69,7 +107,10 @@ def main(argv=None) -> int:
     parser.add_argument("--svi-steps", type=int, default=1500)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--table", action="store_true", help="also print the reliability tables on stderr")
+    parser.add_argument("--length", type=int, default=8, help="--regime model: tokens per sequence")
     args = parser.parse_args(argv)
+    if args.regime == "model":
+        return model_reliability(args)
     if args.method == "nuts":
         fit_kwargs = dict(chains=args.chains, draws=args.draws, warmup=args.warmup)
     else:

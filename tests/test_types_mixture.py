@@ -16,7 +16,8 @@ import pytest
 
 from coadapt.models.types_data import count_tokens
 from coadapt.models.types_em import hard_em
-from coadapt.models.types_mixture import (initial_params, mixture_model, participant_log_likelihood, permutations,
+from coadapt.models.types_mixture import (co_assignment, collapsed_log_joint, exact_co_assignment, gibbs_assignments,
+                                          initial_params, mixture_model, participant_log_likelihood, permutations,
                                           relabel, type_probabilities)
 
 V = 8
@@ -114,7 +115,7 @@ def test_nuts_recovers_partition_and_relabelled_weights_mix(rng, key):
 
 def test_initial_params_near_hard_em(rng):
     counts = _counts(rng, [_chain(1), _chain(3)], [0, 1] * 5)
-    init = initial_params(counts, 2, 3, seed=0, jitter=0.1)
+    init = initial_params(counts, 2, 3, seed=0, jitter=0.1, sweeps=0)
     assert init["weights"].shape == (3, 1) and init["start"].shape == (3, 2, V - 1)
     assert init["transition"].shape == (3, 2, V, V - 1)
     simplex = dist.biject_to(dist.constraints.simplex)
@@ -219,3 +220,73 @@ def test_relabel_greedy_above_exact_limit(rng):
 def test_permutations():
     assert permutations(3).shape == (6, 3) and permutations(3)[0].tolist() == [0, 1, 2]
     assert jax.numpy.asarray(permutations(1)).tolist() == [[0]]
+
+
+# --- (d) the conjugate reference: splits with the parameters integrated out ------------------
+
+
+def _ambiguous(seed, num_participants=10):
+    """Two weakly different chains over 3 tokens, one sequence of 6 each: the split is uncertain."""
+    rng = np.random.default_rng(seed)
+    return _counts(rng, [_chain(1, 0.6, 3), _chain(2, 0.6, 3)], np.arange(num_participants) % 2, per=1, length=6)
+
+
+def test_collapsed_log_joint_is_the_prior_average_of_the_likelihood(rng):
+    counts = _counts(rng, [_chain(1, 0.7, 3), _chain(2, 0.7, 3)], [0, 1, 0], per=1, length=3)
+    z = np.array([[0, 1, 0], [0, 0, 0], [1, 0, 1]])
+    draws = _random_draws(rng, 400_000, 2, num_tokens=3)
+    got = collapsed_log_joint(counts, z, 2)
+    for row, value in zip(z, got):
+        # p(counts, z) = E_prior[ prod_i w_{z_i} p(counts_i | type z_i) ], by Monte Carlo
+        log_w = np.log(draws["weights"][:, row]).sum(1)
+        per_type = (np.einsum("pv,dkv->dpk", counts.start, np.log(draws["start"]))
+                    + np.einsum("puv,dkuv->dpk", counts.transitions, np.log(draws["transition"])))
+        terms = log_w + per_type[:, np.arange(3), row].sum(1)
+        estimate = np.log(np.mean(np.exp(terms - terms.max()))) + terms.max()
+        assert abs(estimate - value) < 0.05, (row, estimate, value)
+    assert got[0] == pytest.approx(got[2])  # swapping the labels changes nothing
+
+
+def test_exact_co_assignment_refuses_too_many_assignments(rng):
+    counts = _counts(rng, [_chain(1), _chain(2)], [0, 1] * 9, per=1, length=3)
+    with pytest.raises(Exception, match="assignments"):
+        exact_co_assignment(counts, 2)
+
+
+def test_collapsed_gibbs_samples_the_exact_split_posterior():
+    counts = _ambiguous(0, num_participants=6)
+    exact = exact_co_assignment(counts, 2)
+    runs = gibbs_assignments(counts, 2, np.zeros((2000, 6), int), jax.random.PRNGKey(0), sweeps=20)
+    got = (runs[:, :, None] == runs[:, None, :]).mean(0)
+    np.testing.assert_allclose(got, exact, atol=0.04)
+    # a chain that never moves (zero sweeps) keeps its start, far from the posterior
+    still = gibbs_assignments(counts, 2, np.zeros((10, 6), int), jax.random.PRNGKey(0), sweeps=0)
+    assert np.all(still == 0) and np.abs(exact - 1).max() > 0.3
+
+
+def test_nuts_from_gibbs_starts_matches_the_exact_co_assignment(key):
+    counts = _ambiguous(1)
+    exact = exact_co_assignment(counts, 2)
+    iu = np.triu_indices(10, 1)
+    assert exact[iu].min() < 0.5 and exact[iu].max() > 0.8  # the split is uncertain
+    mcmc = MCMC(NUTS(mixture_model), num_warmup=300, num_samples=500, num_chains=4, chain_method="vectorized",
+                progress_bar=False)
+    mcmc.run(key, counts, num_types=2, init_params=initial_params(counts, 2, 4, seed=1))
+    got = co_assignment(counts, mcmc.get_samples())
+    assert np.abs(got - exact)[iu].max() < 0.05, np.abs(got - exact)[iu].max()
+
+
+def test_initial_params_start_at_posterior_splits(rng):
+    # two clear types: every chain's Gibbs split is the truth, so its start explains its types
+    types = np.array([0, 1] * 6)
+    counts = _counts(rng, [_chain(1), _chain(3)], types)
+    init = initial_params(counts, 2, 3, seed=0)
+    simplex = dist.biject_to(dist.constraints.simplex)
+    for c in range(3):
+        draw = {"weights": np.asarray(simplex(init["weights"][c]))[None],
+                "start": np.asarray(simplex(init["start"][c]))[None],
+                "transition": np.asarray(simplex(init["transition"][c]))[None]}
+        assigned = np.asarray(type_probabilities(counts, draw))[0].argmax(1)
+        assert _agreement(types, assigned) == len(types)
+    with pytest.raises(Exception, match="sweeps"):
+        initial_params(counts, 2, 3, sweeps=-1)

@@ -387,16 +387,11 @@ def _run(*, num_replications, num_types, num_tokens, num_participants, num_seque
         raise InputError("types_sbc: needs num_types >= 2, num_tokens >= 3, length >= 2 and num_participants >= 2")
     fit_concentration = concentration if fit_concentration is None else fit_concentration
     fit_weight_concentration = weight_concentration if fit_weight_concentration is None else fit_weight_concentration
-    key_sim, key_fit = jax.random.split(jax.random.PRNGKey(seed))
-    sim = simulate_types(key_sim, num_replications=num_replications, num_types=num_types, num_tokens=num_tokens,
-                         num_participants=num_participants, num_sequences=num_sequences, length=length,
-                         concentration=concentration, weight_concentration=weight_concentration)
+    key_fit, sim, z0 = _simulate_and_start(
+        num_replications=num_replications, num_types=num_types, num_tokens=num_tokens, num_participants=num_participants,
+        num_sequences=num_sequences, length=length, concentration=concentration,
+        weight_concentration=weight_concentration, seed=seed)
     cs, ct = sim.start_counts, sim.transition_counts
-    cs_np, ct_np = np.asarray(cs, np.float64), np.asarray(ct, np.float64)
-    # starting points from the data alone (never from the truth, which would bias the ranks)
-    inits = [mixture.initial_params(JointCounts(cs_np[r], ct_np[r], np.ones(cs_np.shape[1]), num_tokens), num_types, 1,
-                                    seed=seed * 100_003 + r) for r in range(num_replications)]
-    z0 = {k: jnp.stack([i[k][0] for i in inits]) for k in inits[0]}
     truth = {"weights": sim.weights, "start": sim.start, "transition": sim.transition}
     heldout = heldout_counts(num_tokens)
     q_post, q_true, stats = _fit_all(
@@ -406,3 +401,84 @@ def _run(*, num_replications, num_types, num_tokens, num_participants, num_seque
         draws=draws, thin=thin, max_tree_depth=max_tree_depth)
     return ({k: np.asarray(v) for k, v in q_post.items()}, {k: np.asarray(v) for k, v in q_true.items()},
             {k: np.asarray(v) for k, v in stats.items()})
+
+
+def _simulate_and_start(*, num_replications, num_types, num_tokens, num_participants, num_sequences, length,
+                        concentration, weight_concentration, seed):
+    """``(fit key, TypesTruth, z0)``: the replications and every chain's start near its hard-EM fit."""
+    key_sim, key_fit = jax.random.split(jax.random.PRNGKey(seed))
+    sim = simulate_types(key_sim, num_replications=num_replications, num_types=num_types, num_tokens=num_tokens,
+                         num_participants=num_participants, num_sequences=num_sequences, length=length,
+                         concentration=concentration, weight_concentration=weight_concentration)
+    cs_np, ct_np = np.asarray(sim.start_counts, np.float64), np.asarray(sim.transition_counts, np.float64)
+    # starting points from the data alone (never from the truth, which would bias the ranks)
+    inits = [mixture.initial_params(JointCounts(cs_np[r], ct_np[r], np.ones(cs_np.shape[1]), num_tokens), num_types, 1,
+                                    seed=seed * 100_003 + r) for r in range(num_replications)]
+    return key_fit, sim, {k: jnp.stack([i[k][0] for i in inits]) for k in inits[0]}
+
+
+# --- reliability of the type assignments on the model's own data ------------------------------
+
+
+class Reliability(NamedTuple):
+    """`types_reliability`'s pairs of participants, ``N = R * P (P - 1) / 2``.
+
+    Attributes:
+      p_same: ``[N]`` the posterior probability that the two share a type (`types_mixture.co_assignment`).
+      same: bool ``[N]`` whether they do.
+      divergences: ``[R]`` post-warmup divergent transitions per replication.
+    """
+
+    p_same: np.ndarray
+    same: np.ndarray
+    divergences: np.ndarray
+
+
+@partial(jax.jit, static_argnames=("num_tokens", "num_types", "concentration", "weight_concentration", "warmup", "draws",
+                                   "max_tree_depth"))
+def _co_all(keys, cs, ct, z0, **fit):
+    def one(key, cs, ct, z0):
+        post, stats = _one_fit(key, cs, ct, z0, **fit)
+        q = mixture.type_probabilities(JointCounts(cs, ct, None, fit["num_tokens"]), post)  # [D, P, K]
+        return jnp.einsum("dik,djk->ij", q, q) / q.shape[0], stats["divergences"]
+
+    return jax.vmap(one)(keys, cs, ct, z0)
+
+
+def types_reliability(*, num_replications: int = 100, num_types: int = 2, num_tokens: int = 4,
+                      num_participants: int = 12, num_sequences: int = 1, length: int = 8, warmup: int = 300,
+                      draws: int = 300, max_tree_depth: int = 6, seed: int = 0) -> Reliability:
+    """Are the fitted type probabilities calibrated where the model is right? Pairs of participants.
+
+    Replications are simulated from `mixture_model`'s prior and fitted as in `types_sbc` (one
+    NUTS chain from hard EM each). For every pair ``(i, j)`` the posterior probability that
+    they share a type is set beside whether they do. On data this short (one sequence of
+    ``length`` tokens by default) many probabilities lie in the middle of the range, so "of
+    the pairs given 0.8, about 80% share a type" is tested directly; label-invariant, so no
+    type naming is involved. (SBC checks the same posterior through ranks; this reads it as a
+    forecaster would.)
+
+    Returns:
+      `Reliability`.
+
+    Example:
+      >>> r = types_reliability(num_replications=4, num_participants=5, length=6, warmup=40, draws=20)
+      >>> r.p_same.shape, r.same.dtype, bool(((r.p_same >= 0) & (r.p_same <= 1 + 1e-6)).all())
+      ((40,), dtype('bool'), True)
+    """
+    for name, value in (("num_replications", num_replications), ("num_sequences", num_sequences), ("warmup", warmup),
+                        ("draws", draws), ("max_tree_depth", max_tree_depth)):
+        if int(value) < 1:
+            raise InputError(f"types_reliability: {name} must be >= 1, got {value}")
+    if num_types < 2 or num_tokens < 2 or length < 2 or num_participants < 2:
+        raise InputError("types_reliability: needs num_types >= 2, num_tokens >= 2, length >= 2 and num_participants >= 2")
+    key_fit, sim, z0 = _simulate_and_start(
+        num_replications=num_replications, num_types=num_types, num_tokens=num_tokens, num_participants=num_participants,
+        num_sequences=num_sequences, length=length, concentration=1.0, weight_concentration=1.0, seed=seed)
+    co, divergences = _co_all(jax.random.split(key_fit, num_replications), sim.start_counts, sim.transition_counts, z0,
+                              num_tokens=num_tokens, num_types=num_types, concentration=1.0, weight_concentration=1.0,
+                              warmup=warmup, draws=draws, max_tree_depth=max_tree_depth)
+    i, j = np.triu_indices(num_participants, 1)
+    types = np.asarray(sim.types)
+    return Reliability(np.asarray(co, np.float64)[:, i, j].ravel(), (types[:, i] == types[:, j]).ravel(),
+                       np.asarray(divergences))

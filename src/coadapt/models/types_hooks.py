@@ -4,8 +4,10 @@
 `coadapt.models.types_mixture.mixture_model` on the participants' joint-action token counts,
 with these hooks:
 
-* ``init``: every NUTS chain starts near the hard-EM fit (`types_mixture.initial_params`;
-  from random starts chains stall in a one-type mode); SVI starts its guide there too;
+* ``init``: every NUTS chain starts from the hard-EM split moved on by collapsed Gibbs
+  sampling, at parameters drawn given the split it reached (`types_mixture.initial_params`;
+  from random starts chains stall in a one-type mode, and from EM's own split they never
+  weigh the splits the posterior prefers); SVI starts its guide at the first chain's point;
 * ``complete``: label switching is undone (`types_mixture.relabel` against the hard-EM fit,
   whose types are ordered by decreasing size, on the participants' type probabilities), and
   ``type_probs [participant, type]`` is added: each draw's ``p(type | participant's data)``;
@@ -90,10 +92,19 @@ def model(data: TypesData, *, concentration=1.0, weight_concentration=1.0):
                           weight_concentration=weight_concentration)
 
 
-def init(seed, data: TypesData, num_chains: int, *, num_types=2, **_) -> dict:
-    """Unconstrained starting points near hard EM, ``[C, ...]`` per site."""
+GIBBS_MOVES = 2_000_000
+"""The starting points' collapsed Gibbs sweeps stop at this many participant moves per chain
+(100 sweeps up to 20,000 participants, at least 5): with many participants the split is
+settled after a few sweeps, and each move is one sequential step."""
+
+
+def init(seed, data: TypesData, num_chains: int, *, num_types=2, concentration=1.0, weight_concentration=1.0,
+         **_) -> dict:
+    """Unconstrained starting points ``[C, ...]`` per site: hard EM, then collapsed Gibbs (`types_mixture.initial_params`)."""
+    sweeps = max(5, min(100, GIBBS_MOVES // max(data.counts.num_participants, 1)))
     return mixture.initial_params(data.counts, int(num_types), int(num_chains), seed=int(seed),
-                                  slots=len(data.active))
+                                  slots=len(data.active), sweeps=sweeps, concentration=float(concentration),
+                                  weight_concentration=float(weight_concentration))
 
 
 def log_likelihood(data: TypesData, draws: dict, **_):

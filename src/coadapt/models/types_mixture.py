@@ -132,23 +132,35 @@ def active_draws(draws: dict, num_types: int) -> dict:
 
 
 def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed=0, restarts: int = 20,
-                   jitter: float = 0.1, slots: int | None = None) -> dict:
-    """Unconstrained starting points of `mixture_model` for ``num_chains`` chains, near hard EM.
+                   jitter: float = 0.1, slots: int | None = None, sweeps: int = 100, concentration: float = 1.0,
+                   weight_concentration: float = 1.0) -> dict:
+    """Unconstrained starting points of `mixture_model` for ``num_chains`` chains, from hard EM and Gibbs.
 
-    One `coadapt.models.types_em.hard_em` fit (``restarts`` restarts); for chain ``c`` its
-    types are permuted at random and every probability vector ``p`` becomes
-    ``(1 - jitter) p + jitter q`` with ``q`` a flat-Dirichlet draw (so every start is strictly
-    inside the simplex, empty EM types included, and the chains start apart).
+    One `coadapt.models.types_em.hard_em` fit (``restarts`` restarts) gives an assignment of
+    the participants. From it, each chain runs ``sweeps`` sweeps of collapsed Gibbs sampling
+    (`gibbs_assignments`) and starts at parameters drawn from their conjugate posterior given
+    the assignment it ended at (weights, starts and transition rows are Dirichlet given the
+    types). So a chain starts at a draw of the posterior's split of the participants, not at
+    EM's: EM's best split is not always the posterior's, and NUTS seldom moves a participant
+    between types once it has started (see the module docstring). Chains that end in
+    different splits make R-hat flag the fit. The types are permuted at random per chain.
+
+    With ``sweeps=0``, each chain starts at the EM parameters instead, every probability
+    vector ``p`` mixed to ``(1 - jitter) p + jitter q`` with ``q`` a flat-Dirichlet draw (so
+    every start is strictly inside the simplex, empty EM types included, and chains start apart).
 
     Args:
       counts: `JointCounts`.
       num_types: K.
       num_chains: C.
-      seed: an int seed (for the EM fit and the jitter).
+      seed: an int seed (for the EM fit, Gibbs and the draws).
       restarts: hard-EM restarts.
-      jitter: in ``(0, 1]``; the weight of the random draw.
+      jitter: in ``(0, 1]``; the weight of the random draw with ``sweeps=0``, and the mass
+        the inactive ``slots`` get in ``weights``.
       slots: the model's type slots (default ``K``; see `mixture_model`): the inactive ones
-        start at flat-Dirichlet draws, and ``weights`` gives them ``jitter`` of the mass.
+        start at flat-Dirichlet draws.
+      sweeps: collapsed Gibbs sweeps per chain (0: EM's parameters, jittered).
+      concentration, weight_concentration: the model's Dirichlet concentrations.
 
     Returns:
       ``weights [C, K-1]``, ``start [C, K, V-1]``, ``transition [C, K, V, V-1]``: the sites in
@@ -165,20 +177,35 @@ def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed
         raise InputError(f"jitter must be in (0, 1], got {jitter}")
     if num_chains < 1:
         raise InputError(f"num_chains must be >= 1, got {num_chains}")
+    if sweeps < 0:
+        raise InputError(f"sweeps must be >= 0, got {sweeps}")
     slots = num_types if slots is None else int(slots)
     if slots < num_types:
         raise InputError(f"slots={slots} is fewer than num_types={num_types}")
     fit = hard_em(counts, num_types, seed=seed, restarts=restarts)
     rng = np.random.default_rng(seed)
-    centre = {"weights": np.asarray(fit.weights, np.float64), "start": np.asarray(fit.start, np.float64),
-              "transition": np.asarray(fit.transition, np.float64)}
+    if sweeps:
+        z0 = np.broadcast_to(np.asarray(fit.assignment, np.int32), (num_chains, counts.num_participants))
+        splits = gibbs_assignments(counts, num_types, z0, jax.random.PRNGKey(rng.integers(2**31)), sweeps=sweeps,
+                                   concentration=concentration, weight_concentration=weight_concentration)
     chains = {k: [] for k in SITES}
-    for _ in range(num_chains):
+    for c in range(num_chains):
         order = rng.permutation(num_types)
+        if sweeps:
+            onehot = (splits[c][:, None] == np.arange(num_types)).astype(np.float64)  # [P, K]
+            start_counts = onehot.T @ np.asarray(counts.start, np.float64)  # [K, V]
+            transition_counts = np.einsum("pk,puv->kuv", onehot, np.asarray(counts.transitions, np.float64))
+            centre = {"weights": _dirichlet_rows(rng, weight_concentration + onehot.sum(0)),
+                      "start": _dirichlet_rows(rng, concentration + start_counts),
+                      "transition": _dirichlet_rows(rng, concentration + transition_counts)}
+        else:
+            centre = {"weights": np.asarray(fit.weights, np.float64), "start": np.asarray(fit.start, np.float64),
+                      "transition": np.asarray(fit.transition, np.float64)}
         for name in SITES:
             p = centre[name][order]
-            q = rng.dirichlet(np.ones(p.shape[-1]), p.shape[:-1])
-            p = (1 - jitter) * p + jitter * q
+            if not sweeps:
+                q = rng.dirichlet(np.ones(p.shape[-1]), p.shape[:-1])
+                p = (1 - jitter) * p + jitter * q
             p = p / p.sum(axis=-1, keepdims=True)
             if slots > num_types and name == "weights":
                 p = np.concatenate([(1 - jitter) * p, jitter * rng.dirichlet(np.ones(slots - num_types))])
@@ -189,6 +216,12 @@ def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed
     if slots == 1:
         del chains["weights"]  # not a sampled site with one type
     return {k: to_unconstrained(jnp.asarray(np.stack(v), jnp.result_type(float))) for k, v in chains.items()}
+
+
+def _dirichlet_rows(rng, alpha):
+    """One Dirichlet draw per row of ``alpha [..., V]``, by normalised Gamma draws (kept off zero)."""
+    g = np.maximum(rng.standard_gamma(alpha), np.finfo(np.float64).tiny)
+    return g / g.sum(-1, keepdims=True)
 
 
 # --- per-draw quantities ------------------------------------------------------------------
@@ -330,6 +363,192 @@ def relabel(draws: dict, reference: dict | None = None, *, counts: JointCounts |
     for name in SITES:
         out[name] = _permute(jnp.asarray(draws[name]), perm)
     return out
+
+
+# --- the conjugate reference: parameters integrated out -----------------------------------
+
+MAX_EXACT_ASSIGNMENTS = 1 << 16
+"""`exact_co_assignment` enumerates at most this many assignments ``K^P``."""
+
+
+def collapsed_log_joint(counts: JointCounts, assignments, num_types: int, *, concentration: float = 1.0,
+                        weight_concentration: float = 1.0) -> np.ndarray:
+    """``log p(counts, z)`` of `mixture_model` with every parameter integrated out exactly, ``[N]``.
+
+    Given the types ``z`` the model is conjugate: the weights, every start distribution and
+    every transition row are Dirichlet, so each integrates to a Dirichlet-multinomial of the
+    counts it explains (in its sequence form, no multinomial coefficient):
+    ``log p(z) = log B(a 1_K + n) - log B(a 1_K)`` with ``n`` the type sizes, and for every
+    type and every row (the start row and the ``V`` transition rows) ``log B(c 1_V + m) -
+    log B(c 1_V)`` with ``m`` the row's counts summed over the type's participants
+    (``B`` the multivariate Beta). This is the posterior of a *split* up to a constant: it
+    compares splits of the participants (the true types against a fitted split) and it is the
+    brute-force reference of the sampler (`exact_co_assignment`). float64, numpy.
+
+    Args:
+      counts: `JointCounts` (``P`` participants, ``V`` tokens).
+      assignments: int ``[N, P]`` (or ``[P]``) types in ``0 .. K-1``.
+      num_types: K.
+      concentration, weight_concentration: the model's Dirichlet concentrations.
+
+    Returns:
+      float64 ``[N]`` (a scalar array for ``[P]``).
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[0, 0, 0], [1, 1, 1]], [[True] * 3] * 2, [0, 1], 2, 2)
+      >>> apart, together = collapsed_log_joint(c, [[0, 1], [0, 0]], 2)
+      >>> # apart: p(z) = 1/6, each type's start 1/2 and its 2 self-transitions 1/3; together:
+      >>> # p(z) = 1/3, the two starts 1/6, each token's 2 self-transitions 1/3
+      >>> bool(np.isclose(apart, np.log(1 / 6 * (1 / 2 * 1 / 3) ** 2))), bool(np.isclose(together, np.log(1 / 162)))
+      (True, True)
+    """
+    from scipy.special import gammaln
+
+    z = np.asarray(assignments)
+    single = z.ndim == 1
+    z = np.atleast_2d(z)
+    if z.shape[1] != counts.num_participants or z.min() < 0 or z.max() >= num_types:
+        raise InputError(f"collapsed_log_joint: assignments [N, {counts.num_participants}] in 0..{num_types - 1} "
+                         f"expected, got shape {z.shape} in {z.min()}..{z.max()}")
+    rows = np.concatenate([np.asarray(counts.start, np.float64)[:, None, :],
+                           np.asarray(counts.transitions, np.float64)], axis=1)  # [P, 1 + V, V]
+    onehot = (z[..., None] == np.arange(num_types)).astype(np.float64)  # [N, P, K]
+    per_type = np.einsum("npk,prv->nkrv", onehot, rows)
+    c, a, v = float(concentration), float(weight_concentration), rows.shape[-1]
+
+    def log_beta_ratio(m, alpha, width):  # log B(alpha + m) - log B(alpha), over the last axis
+        return (np.sum(gammaln(alpha + m) - gammaln(alpha), axis=-1) + gammaln(width * alpha)
+                - gammaln(width * alpha + m.sum(-1)))
+
+    out = log_beta_ratio(onehot.sum(1), a, num_types) + log_beta_ratio(per_type, c, v).sum((1, 2))
+    return out[0] if single else out
+
+
+def exact_co_assignment(counts: JointCounts, num_types: int, *, concentration: float = 1.0,
+                        weight_concentration: float = 1.0) -> np.ndarray:
+    """``p(z_i = z_j | counts)`` for every pair, by enumerating all ``K^P`` type assignments: ``[P, P]``.
+
+    The exact posterior of `mixture_model` (parameters and types integrated out, by
+    `collapsed_log_joint`), for checking a sampler on small data. It does not depend on how
+    the types are labelled, so it compares with any fit's ``sum_k q_ik q_jk`` averaged over
+    draws (`co_assignment`) without relabelling.
+
+    Raises:
+      InputError: ``K^P`` above `MAX_EXACT_ASSIGNMENTS`.
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[0, 0, 0], [0, 0, 0], [1, 1, 1]], [[True] * 3] * 3, [0, 1, 2], 3, 2)
+      >>> co = exact_co_assignment(c, 2)
+      >>> bool(co[0, 1] > co[0, 2]), float(co[1, 1])
+      (True, 1.0)
+    """
+    num_p = counts.num_participants
+    if num_types ** num_p > MAX_EXACT_ASSIGNMENTS:
+        raise InputError(f"exact_co_assignment: {num_types}^{num_p} assignments is more than {MAX_EXACT_ASSIGNMENTS}")
+    z = np.array(list(itertools.product(range(num_types), repeat=num_p)), dtype=np.int64).reshape(-1, num_p)
+    log_p = collapsed_log_joint(counts, z, num_types, concentration=concentration,
+                                weight_concentration=weight_concentration)
+    weight = np.exp(log_p - log_p.max())
+    weight /= weight.sum()
+    same = (z[:, :, None] == z[:, None, :]).astype(np.float64)  # [N, P, P]
+    return np.einsum("n,nij->ij", weight, same)
+
+
+def gibbs_assignments(counts: JointCounts, num_types: int, start, key, *, sweeps: int = 100,
+                      concentration: float = 1.0, weight_concentration: float = 1.0) -> np.ndarray:
+    """Collapsed Gibbs sampling of the types ``z`` (parameters integrated out), from ``start``: ``[C, P]``.
+
+    Each sweep visits the participants in a random order and redraws ``z_i`` from
+    ``p(z_i | z_-i, counts)``, which `collapsed_log_joint`'s conjugacy gives in closed form
+    (a ratio of Dirichlet-multinomials), so one move reassigns a participant without first
+    having to move a type's whole chain to fit them. NUTS on the parameters cannot do that:
+    a split of the participants is a mode it rarely leaves. ``C`` runs go at once (vmapped),
+    one jitted scan, float64 only if x64 is enabled.
+
+    Args:
+      counts: `JointCounts`.
+      num_types: K.
+      start: int ``[C, P]`` the runs' first assignments.
+      key: a `jax.random` key.
+      sweeps: passes over all participants.
+      concentration, weight_concentration: the model's Dirichlet concentrations.
+
+    Returns:
+      int ``[C, P]`` the assignments after the last sweep.
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> tokens = [[0, 0, 0, 0, 0, 0]] * 3 + [[1, 1, 1, 1, 1, 1]] * 3
+      >>> c = count_tokens(tokens, [[True] * 6] * 6, list(range(6)), 6, 2)
+      >>> z = gibbs_assignments(c, 2, [[0, 1, 0, 1, 0, 1]], jax.random.PRNGKey(0), sweeps=20)[0]
+      >>> bool(len(set(z[:3])) == 1 and len(set(z[3:])) == 1 and z[0] != z[3])
+      True
+    """
+    rows = np.concatenate([np.asarray(counts.start)[:, None, :], np.asarray(counts.transitions)], axis=1)
+    start = np.atleast_2d(np.asarray(start, np.int32))
+    if start.shape[1] != counts.num_participants or start.min() < 0 or start.max() >= num_types:
+        raise InputError(f"gibbs_assignments: start [C, {counts.num_participants}] in 0..{num_types - 1} expected")
+    keys = jax.random.split(key, start.shape[0])
+    return np.asarray(_gibbs(keys, jnp.asarray(rows, jnp.result_type(float)), jnp.asarray(start), num_types=int(num_types),
+                             sweeps=int(sweeps), concentration=float(concentration),
+                             weight_concentration=float(weight_concentration)))
+
+
+@partial(jax.jit, static_argnames=("num_types", "sweeps", "concentration", "weight_concentration"))
+def _gibbs(keys, rows, start, *, num_types, sweeps, concentration, weight_concentration):
+    num_p, _, num_v = rows.shape
+    c, a = concentration, weight_concentration
+    row_totals = rows.sum(-1)  # [P, R]
+    gammaln = jax.scipy.special.gammaln
+
+    def one(key, z):
+        per_type = jnp.einsum("pk,prv->krv", jax.nn.one_hot(z, num_types, dtype=rows.dtype), rows)
+        sizes = jnp.bincount(z, length=num_types).astype(rows.dtype)
+        k_order, k_draw = jax.random.split(key)
+        order = jax.vmap(lambda k: jax.random.permutation(k, num_p))(jax.random.split(k_order, sweeps)).ravel()
+        u = jax.random.uniform(k_draw, (sweeps * num_p,))
+
+        def move(carry, step):
+            per_type, sizes, z = carry
+            i, u_i = step
+            x, old = rows[i], z[i]
+            per_type = per_type.at[old].add(-x)
+            sizes = sizes.at[old].add(-1.0)
+            totals = per_type.sum(-1)  # [K, R]
+            score = (jnp.log(sizes + a)
+                     + jnp.sum(gammaln(num_v * c + totals) - gammaln(num_v * c + totals + row_totals[i]), axis=-1)
+                     + jnp.sum(gammaln(c + per_type + x) - gammaln(c + per_type), axis=(-2, -1)))
+            cdf = jnp.cumsum(jax.nn.softmax(score))
+            new = jnp.minimum(jnp.sum(cdf < u_i * cdf[-1]), num_types - 1)
+            return (per_type.at[new].add(x), sizes.at[new].add(1.0), z.at[i].set(new)), None
+
+        (_, _, z), _ = jax.lax.scan(move, (per_type, sizes, z), (order, u))
+        return z
+
+    return jax.vmap(one)(keys, start)
+
+
+def co_assignment(counts: JointCounts, draws: dict) -> np.ndarray:
+    """``p(z_i = z_j | counts)`` estimated from posterior draws: the mean of ``sum_k q_ik q_jk``, ``[P, P]``.
+
+    Given a draw the participants' types are independent, so ``p(z_i = z_j | theta_d) =
+    sum_k q_ik^d q_jk^d`` (``q`` from `type_probabilities`; 1 on the diagonal by convention).
+    Invariant to the labels of every draw, so no relabelling is needed.
+
+    Example:
+      >>> from coadapt.models.types_data import count_tokens
+      >>> c = count_tokens([[0, 1]], [[True, True]], [0], 1, 2)
+      >>> draws = {"weights": jnp.array([[0.5, 0.5]]), "start": jnp.full((1, 2, 2), 0.5),
+      ...          "transition": jnp.full((1, 2, 2, 2), 0.5)}
+      >>> co_assignment(c, draws).tolist()
+      [[1.0]]
+    """
+    q = np.asarray(type_probabilities(counts, draws), np.float64)  # [D, P, K]
+    co = np.einsum("dik,djk->ij", q, q) / q.shape[0]
+    np.fill_diagonal(co, 1.0)
+    return co
 
 
 def permutations(num_types: int) -> np.ndarray:

@@ -29,6 +29,7 @@ from coadapt.errors import ConvergenceWarning, CriterionWarning
 from coadapt.inference import fit_selected
 from coadapt.models import types_em
 from coadapt.models.types_data import JointCounts, joint_counts, take_rows
+from coadapt.models.types_mixture import collapsed_log_joint
 from coadapt.tasks import get_task, simulate_demonstrations
 
 
@@ -65,8 +66,10 @@ def hard_em_loo(counts: JointCounts, truth, *, k_max: int = 3, k_min: int = 1, s
 
 
 def bayes_loo(sessions, task, truth, *, k_max: int = 3, k_min: int = 1, seed: int = 0,
-              **fit_kwargs) -> tuple[np.ndarray, np.ndarray, int]:
-    """PSIS-LOO type assignment by the Bayesian mixture, K over ``k_min .. k_max``: ``(right [P], p_max [P], chosen K)``."""
+              **fit_kwargs) -> tuple[np.ndarray, np.ndarray, int, float | None]:
+    """PSIS-LOO type assignment by the Bayesian mixture, K over ``k_min .. k_max``.
+
+    Returns ``(right [P], p_max [P], chosen K, split_log_odds)`` (see `split_log_odds`)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", (ConvergenceWarning, CriterionWarning))
         sel = fit_selected(sessions, task, "types", values=range(k_min, k_max + 1), seed=seed, progress=False,
@@ -74,7 +77,25 @@ def bayes_loo(sessions, task, truth, *, k_max: int = 3, k_min: int = 1, seed: in
     probs = sel.best.posterior["type_probs"].mean(("chain", "draw")).values
     truth = np.asarray(truth)
     right = np.array([_named(probs, truth, i) for i in range(len(truth))])
-    return right, probs.max(axis=1), int(sel.chosen)
+    return right, probs.max(axis=1), int(sel.chosen), split_log_odds(joint_counts(sessions, task), probs, truth)
+
+
+def split_log_odds(counts: JointCounts, probs, truth) -> float | None:
+    """How much more probable the model finds the fitted split than the true types: ``log p(y, z_fit) - log p(y, z_true)``.
+
+    Both by `types_mixture.collapsed_log_joint` (the parameters integrated out exactly, the
+    fit's default Dirichlet(1) priors) at the fitted K, ``z_fit`` each participant's most
+    probable type. Positive: the model itself prefers the fitted split, so no better sampler
+    would recover the true types (the data are not the model's: hole orders, deviations);
+    negative: the fit missed a better split. ``None`` when one type was chosen.
+    """
+    probs = np.asarray(probs)
+    k = probs.shape[1]
+    if k < 2:
+        return None
+    fitted = probs.argmax(axis=1)
+    both = collapsed_log_joint(counts, np.stack([fitted, np.asarray(truth) % k]), k)
+    return float(both[0] - both[1])
 
 
 def calibration(p_max, right, bins=(0.5, 0.6, 0.7, 0.8, 0.9, 0.99, 1.0001)) -> list:
@@ -100,7 +121,8 @@ def accuracy_study(num_studies: int = 20, *, num_participants: int = 18, num_dem
 
     Returns:
       ``{method: {"accuracy": share right over all participants, "per_study": [...],
-      "chosen_k": [...], "calibration": [...]}}``.
+      "chosen_k": [...], "calibration": [...]}}``; the Bayesian mixture's also has
+      ``"split_log_odds"`` per study (`split_log_odds`).
 
     Example:
       >>> out = accuracy_study(1, methods=("hard-em",))
@@ -121,12 +143,15 @@ def accuracy_study(num_studies: int = 20, *, num_participants: int = 18, num_dem
                                                seed=seed + s)
                 chosen = int(np.bincount(ks).argmax())
             else:
-                right, p_max, chosen = bayes_loo(logs, task, truth.type, k_max=k_max, k_min=k_min, seed=seed + s,
-                                                 **fit_kwargs)
+                right, p_max, chosen, odds = bayes_loo(logs, task, truth.type, k_max=k_max, k_min=k_min,
+                                                       seed=seed + s, **fit_kwargs)
+                results[m].setdefault("split_log_odds", []).append(odds)
             r = results[m]
             r["right"].extend(right.tolist())
             r["p_max"].extend(p_max.tolist())
             r["per_study"].append(float(np.mean(right)))
             r["chosen_k"].append(chosen)
     return {m: {"accuracy": float(np.mean(r["right"])), "per_study": r["per_study"], "chosen_k": r["chosen_k"],
-                "calibration": calibration(r["p_max"], r["right"])} for m, r in results.items()}
+                "calibration": calibration(r["p_max"], r["right"]),
+                **({"split_log_odds": r["split_log_odds"]} if "split_log_odds" in r else {})}
+            for m, r in results.items()}
