@@ -15,7 +15,7 @@ from jaxtyping import Array, Float, Int
 from coadapt.errors import InputError
 from coadapt.inference import SBCResult
 from coadapt.inference.sbc_types import (QUANTITIES, entropy_rate, heldout_counts, invariant_quantities, sample_chain,
-                                         sequence_counts, simulate_types, types_sbc)
+                                         sequence_counts, simulate_types, types_reliability, types_sbc)
 from coadapt.models.types_data import count_tokens
 from coadapt.models.types_mixture import participant_log_likelihood, type_probabilities
 
@@ -175,3 +175,29 @@ def test_types_sbc_is_calibrated_and_the_wrong_prior_fails():
     assert wrong.min_p() < 1e-3, (wrong.chi2_p, wrong.ks_p)
     assert max(wrong.chi2_p["entropy_rate"], wrong.ks_p["entropy_rate"]) < 1e-6
     assert np.mean(wrong.ranks["entropy_rate"] > 90) > 0.5  # the truth above 90 of the 100 draws, most of the time
+
+
+def _miscalibrated_bins(p_same, same, num_replications, rng, draws=400):
+    """Bins of the likelier forecast whose mean p lies outside 3 bootstrap sd (over replications) of the share right."""
+    p = np.maximum(p_same, 1 - p_same).reshape(num_replications, -1)
+    right = ((p_same > 0.5) == same).reshape(num_replications, -1)
+    edges = [0.5, 0.7, 0.9, 1.0001]
+    bad = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        inside = (p >= lo) & (p < hi)
+        share = lambda idx: right[idx][inside[idx]].mean()  # noqa: E731
+        boot = [share(rng.integers(0, num_replications, num_replications)) for _ in range(draws)]
+        all_ = np.arange(num_replications)
+        if abs(share(all_) - p[inside].mean()) > 3 * np.std(boot):
+            bad.append((lo, hi))
+    return bad
+
+
+@pytest.mark.slow  # about a minute; the second CI step (make test-slow)
+def test_types_reliability_is_calibrated_and_an_overconfident_forecast_is_not():
+    r = types_reliability(num_replications=150, num_participants=12, length=8, warmup=300, draws=300, seed=3)
+    rng = np.random.default_rng(0)
+    assert _miscalibrated_bins(r.p_same, r.same, 150, rng) == []
+    # the negative control: the same forecasts pushed towards 0 and 1 (odds cubed)
+    odds = (r.p_same / np.clip(1 - r.p_same, 1e-12, None)) ** 3
+    assert len(_miscalibrated_bins(odds / (1 + odds), r.same, 150, rng)) >= 2
