@@ -375,3 +375,12 @@ def test_pomdpx_round_trip_rocksample(tmp_path):
     m = rocksample_momdp(4, 3)
     write_pomdpx(m, tmp_path / "rs.pomdpx")
     assert_same(m, read_pomdpx(tmp_path / "rs.pomdpx"))
+
+
+def test_pomdp_rows_rounded_to_six_digits_are_read_and_renormalised(tmp_path):
+    text = TIGER.replace("0.85 0.15\n0.15 0.85", "0.850001 0.15\n0.15 0.850001")
+    assert text != TIGER
+    m = read_pomdp(write(tmp_path, "r.pomdp", text))
+    np.testing.assert_allclose(np.asarray(m.observation).sum(-1), 1.0, rtol=0, atol=1e-12)
+    with pytest.raises(FormatError, match="sums to 1.0001"):
+        read_pomdp(write(tmp_path, "bad.pomdp", TIGER.replace("0.85 0.15\n0.15 0.85", "0.8501 0.15\n0.15 0.85")))

@@ -478,9 +478,13 @@ def estimate(m: MOMDP, trajectories: int = 16, depth: int = 0, slots: int = 128,
 
 
 def default_depth(discount: float) -> int:
-    """Trajectory depth: where ``gamma^D`` falls to 1%, at least 8 and at most 40 (deeper steps
-    cost a round as much as shallow ones and matter little; a round is better spent on more of them)."""
-    return int(np.clip(np.ceil(np.log(0.01) / np.log(max(discount, 1e-3))), 8, 40))
+    """Trajectory depth: where ``gamma^D`` falls to 1%, at least 8 and at most 24 (deeper steps
+    cost a round as much as shallow ones and matter little; a round is better spent on more of them).
+
+    Measured at discount 0.95, 60 s each: RockSample(7,8) reaches 20.975 at depth 24 against
+    20.894 at 40 (15 rounds against 9); Hallway 1.0052 against 1.0067, Hallway2 0.4581 against
+    0.4588, Tag -5.826 against -5.844 (all above SARSOP's 60-second bounds either way)."""
+    return int(np.clip(np.ceil(np.log(0.01) / np.log(max(discount, 1e-3))), 8, 24))
 
 
 def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3, max_rounds: int = 100_000,

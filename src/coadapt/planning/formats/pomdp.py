@@ -26,7 +26,9 @@ from coadapt.planning.formats.joint import flatten_momdp
 from coadapt.planning.momdp import MOMDP
 
 _KEYWORDS = {"discount", "values", "states", "actions", "observations", "start", "T", "O", "R"}
-_ATOL = 1e-6
+_ATOL = 1e-5
+"""How far a T or O row may sum from one; rows within it are renormalised. Published files
+round to six digits (six successors of 0.166667 sum to 1.000002 in SARSOP's Tag)."""
 
 
 def read_pomdp(path) -> MOMDP:
@@ -388,6 +390,7 @@ class _Parser:
                 msg = (f"{what} row for action '{self.label('action', a)}', {role} '{self.label('state', s)}' "
                        f"sums to {sums[a, s]:.6g}, expected 1")
                 raise FormatError(self.path, msg, int(lines[a, s]) or None)
+            table /= sums[:, :, None]
         reward = self.expected_reward()
         if self.values == "cost":
             reward = -reward
