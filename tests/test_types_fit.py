@@ -175,3 +175,21 @@ def test_belief_planning_beats_qmdp_when_the_type_is_uncertain(momdp_parts):
     qmdp = evaluate_policy(m, qmdp_policy(m), key, 20000)
     assert planned.ci95[0] > qmdp.ci95[1], (planned, qmdp)
     assert sol.lower_bound - 0.1 <= planned.mean <= sol.upper_bound + 0.1
+
+
+def test_prior_hook_draws_the_models_dirichlets(study):
+    from coadapt.models import types_hooks
+
+    logs, _ = study
+    data = types_hooks.features(logs, TASK, num_types=3)
+    draws = types_hooks.prior(jax.random.PRNGKey(0), data, 20_000, num_types=3, concentration=2.0,
+                              weight_concentration=0.5)
+    v = data.counts.num_tokens
+    assert draws["weights"].shape == (20_000, 3) and draws["transition"].shape == (20_000, 3, v, v)
+    # Dirichlet(a 1_n): mean 1/n, variance (n - 1) / (n^2 (n a + 1))
+    np.testing.assert_allclose(draws["weights"].mean(0), 1 / 3, atol=0.01)
+    np.testing.assert_allclose(draws["weights"][:, 0].var(), 2 / (9 * 2.5), rtol=0.05)
+    np.testing.assert_allclose(draws["start"][..., 0].var(), (v - 1) / (v * v * (2 * v + 1)), rtol=0.05)
+    same = types_hooks.prior(jax.random.PRNGKey(0), data, 5, num_types=3)
+    again = types_hooks.prior(jax.random.PRNGKey(0), data, 5, num_types=3)
+    np.testing.assert_array_equal(same["transition"], again["transition"])

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from coadapt.models import types_em, types_mixture as mixture
@@ -112,11 +113,18 @@ def log_likelihood(data: TypesData, draws: dict, **_):
 
 
 def prior(key, data: TypesData, num_draws: int, *, num_types=2, concentration=1.0, weight_concentration=1.0, **_):
-    from numpyro.infer import Predictive
+    """Prior draws of ``weights [D, K]``, ``start [D, K, V]`` and ``transition [D, K, V, V]``.
 
-    draws = Predictive(model, num_samples=num_draws)(key, data, concentration=concentration,
-                                                      weight_concentration=weight_concentration)
-    return mixture.active_draws(draws, int(num_types))
+    Plain Dirichlet draws by NumPy, seeded from ``key``: numpyro's ``Predictive`` of the model
+    took about 3 s at every fit for what is one line of sampling. With type slots, the
+    active ones' renormalised weights are ``Dirichlet(weight_concentration 1_K)`` (the
+    aggregation property), so ``K`` types are drawn directly.
+    """
+    k, v, n = int(num_types), data.counts.num_tokens, int(num_draws)
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).astype(np.uint32).tolist())
+    return {"weights": rng.dirichlet(np.full(k, float(weight_concentration)), n).astype(np.float32),
+            "start": rng.dirichlet(np.full(v, float(concentration)), (n, k)).astype(np.float32),
+            "transition": rng.dirichlet(np.full(v, float(concentration)), (n, k, v)).astype(np.float32)}
 
 
 def complete(key, data: TypesData, draws: dict, num_draws: int, *, num_types=2, **_) -> dict:
