@@ -256,14 +256,15 @@ def test_exact_co_assignment_refuses_too_many_assignments(rng):
 def test_collapsed_gibbs_samples_the_exact_split_posterior():
     counts = _ambiguous(0, num_participants=6)
     exact = exact_co_assignment(counts, 2)
-    runs = gibbs_assignments(counts, 2, np.zeros((2000, 6), int), jax.random.PRNGKey(0), sweeps=20)
+    runs = gibbs_assignments(counts, 2, np.zeros((2000, 6), int), seed=0, sweeps=20)
     got = (runs[:, :, None] == runs[:, None, :]).mean(0)
     np.testing.assert_allclose(got, exact, atol=0.04)
     # a chain that never moves (zero sweeps) keeps its start, far from the posterior
-    still = gibbs_assignments(counts, 2, np.zeros((10, 6), int), jax.random.PRNGKey(0), sweeps=0)
+    still = gibbs_assignments(counts, 2, np.zeros((10, 6), int), seed=0, sweeps=0)
     assert np.all(still == 0) and np.abs(exact - 1).max() > 0.3
 
 
+@pytest.mark.slow  # NUTS, 4 chains; the second CI step (make test-slow)
 def test_nuts_from_gibbs_starts_matches_the_exact_co_assignment(key):
     counts = _ambiguous(1)
     exact = exact_co_assignment(counts, 2)

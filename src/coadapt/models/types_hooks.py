@@ -93,16 +93,17 @@ def model(data: TypesData, *, concentration=1.0, weight_concentration=1.0):
                           weight_concentration=weight_concentration)
 
 
-GIBBS_MOVES = 2_000_000
-"""The starting points' collapsed Gibbs sweeps stop at this many participant moves per chain
-(100 sweeps up to 20,000 participants, at least 5): with many participants the split is
-settled after a few sweeps, and each move is one sequential step."""
+GIBBS_MOVES = 100_000
+"""The starting points' collapsed Gibbs sweeps stop at this many participant moves (all chains
+move together): 100 sweeps up to 1,000 participants, at least one. With many participants
+the split is settled after a few sweeps, and each move is one sequential NumPy step (about
+50 microseconds)."""
 
 
 def init(seed, data: TypesData, num_chains: int, *, num_types=2, concentration=1.0, weight_concentration=1.0,
          **_) -> dict:
     """Unconstrained starting points ``[C, ...]`` per site: hard EM, then collapsed Gibbs (`types_mixture.initial_params`)."""
-    sweeps = max(5, min(100, GIBBS_MOVES // max(data.counts.num_participants, 1)))
+    sweeps = max(1, min(100, GIBBS_MOVES // max(data.counts.num_participants, 1)))
     return mixture.initial_params(data.counts, int(num_types), int(num_chains), seed=int(seed),
                                   slots=len(data.active), sweeps=sweeps, concentration=float(concentration),
                                   weight_concentration=float(weight_concentration))

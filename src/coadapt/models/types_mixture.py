@@ -186,7 +186,7 @@ def initial_params(counts: JointCounts, num_types: int, num_chains: int, *, seed
     rng = np.random.default_rng(seed)
     if sweeps:
         z0 = np.broadcast_to(np.asarray(fit.assignment, np.int32), (num_chains, counts.num_participants))
-        splits = gibbs_assignments(counts, num_types, z0, jax.random.PRNGKey(rng.integers(2**31)), sweeps=sweeps,
+        splits = gibbs_assignments(counts, num_types, z0, int(rng.integers(2**31)), sweeps=sweeps,
                                    concentration=concentration, weight_concentration=weight_concentration)
     chains = {k: [] for k in SITES}
     for c in range(num_chains):
@@ -456,7 +456,7 @@ def exact_co_assignment(counts: JointCounts, num_types: int, *, concentration: f
     return np.einsum("n,nij->ij", weight, same)
 
 
-def gibbs_assignments(counts: JointCounts, num_types: int, start, key, *, sweeps: int = 100,
+def gibbs_assignments(counts: JointCounts, num_types: int, start, seed=0, *, sweeps: int = 100,
                       concentration: float = 1.0, weight_concentration: float = 1.0) -> np.ndarray:
     """Collapsed Gibbs sampling of the types ``z`` (parameters integrated out), from ``start``: ``[C, P]``.
 
@@ -464,14 +464,15 @@ def gibbs_assignments(counts: JointCounts, num_types: int, start, key, *, sweeps
     ``p(z_i | z_-i, counts)``, which `collapsed_log_joint`'s conjugacy gives in closed form
     (a ratio of Dirichlet-multinomials), so one move reassigns a participant without first
     having to move a type's whole chain to fit them. NUTS on the parameters cannot do that:
-    a split of the participants is a mode it rarely leaves. ``C`` runs go at once (vmapped),
-    one jitted scan, float64 only if x64 is enabled.
+    a split of the participants is a mode it rarely leaves. The ``C`` runs move together,
+    vectorised; NumPy in float64 (a jitted scan took 5 to 15 s to compile at every fit, more
+    than the sweeps of a thesis-sized study take to run).
 
     Args:
       counts: `JointCounts`.
       num_types: K.
       start: int ``[C, P]`` the runs' first assignments.
-      key: a `jax.random` key.
+      seed: an int seed.
       sweeps: passes over all participants.
       concentration, weight_concentration: the model's Dirichlet concentrations.
 
@@ -482,52 +483,42 @@ def gibbs_assignments(counts: JointCounts, num_types: int, start, key, *, sweeps
       >>> from coadapt.models.types_data import count_tokens
       >>> tokens = [[0, 0, 0, 0, 0, 0]] * 3 + [[1, 1, 1, 1, 1, 1]] * 3
       >>> c = count_tokens(tokens, [[True] * 6] * 6, list(range(6)), 6, 2)
-      >>> z = gibbs_assignments(c, 2, [[0, 1, 0, 1, 0, 1]], jax.random.PRNGKey(0), sweeps=20)[0]
-      >>> bool(len(set(z[:3])) == 1 and len(set(z[3:])) == 1 and z[0] != z[3])
-      True
+      >>> z = gibbs_assignments(c, 2, np.zeros((4000, 6), int), seed=0, sweeps=20)   # 4000 runs at once
+      >>> same = (z[:, :, None] == z[:, None, :]).mean(0)   # p(z_i = z_j), against the exact posterior
+      >>> bool(np.abs(same - exact_co_assignment(c, 2)).max() < 0.03), exact_co_assignment(c, 2)[0].round(2).tolist()
+      (True, [1.0, 0.9, 0.9, 0.65, 0.65, 0.65])
     """
-    rows = np.concatenate([np.asarray(counts.start)[:, None, :], np.asarray(counts.transitions)], axis=1)
-    start = np.atleast_2d(np.asarray(start, np.int32))
-    if start.shape[1] != counts.num_participants or start.min() < 0 or start.max() >= num_types:
+    from scipy.special import gammaln
+
+    rows = np.concatenate([np.asarray(counts.start, np.float64)[:, None, :],
+                           np.asarray(counts.transitions, np.float64)], axis=1)  # [P, R, V]
+    z = np.array(np.atleast_2d(start), dtype=np.int64)
+    num_c, num_p = z.shape
+    if num_p != counts.num_participants or z.min() < 0 or z.max() >= num_types:
         raise InputError(f"gibbs_assignments: start [C, {counts.num_participants}] in 0..{num_types - 1} expected")
-    keys = jax.random.split(key, start.shape[0])
-    return np.asarray(_gibbs(keys, jnp.asarray(rows, jnp.result_type(float)), jnp.asarray(start), num_types=int(num_types),
-                             sweeps=int(sweeps), concentration=float(concentration),
-                             weight_concentration=float(weight_concentration)))
-
-
-@partial(jax.jit, static_argnames=("num_types", "sweeps", "concentration", "weight_concentration"))
-def _gibbs(keys, rows, start, *, num_types, sweeps, concentration, weight_concentration):
-    num_p, _, num_v = rows.shape
-    c, a = concentration, weight_concentration
+    c, a, num_v = float(concentration), float(weight_concentration), rows.shape[-1]
+    onehot = (z[..., None] == np.arange(num_types)).astype(np.float64)  # [C, P, K]
+    per_type = np.einsum("cpk,prv->ckrv", onehot, rows)
+    sizes = onehot.sum(1)  # [C, K]
     row_totals = rows.sum(-1)  # [P, R]
-    gammaln = jax.scipy.special.gammaln
-
-    def one(key, z):
-        per_type = jnp.einsum("pk,prv->krv", jax.nn.one_hot(z, num_types, dtype=rows.dtype), rows)
-        sizes = jnp.bincount(z, length=num_types).astype(rows.dtype)
-        k_order, k_draw = jax.random.split(key)
-        order = jax.vmap(lambda k: jax.random.permutation(k, num_p))(jax.random.split(k_order, sweeps)).ravel()
-        u = jax.random.uniform(k_draw, (sweeps * num_p,))
-
-        def move(carry, step):
-            per_type, sizes, z = carry
-            i, u_i = step
-            x, old = rows[i], z[i]
-            per_type = per_type.at[old].add(-x)
-            sizes = sizes.at[old].add(-1.0)
-            totals = per_type.sum(-1)  # [K, R]
-            score = (jnp.log(sizes + a)
-                     + jnp.sum(gammaln(num_v * c + totals) - gammaln(num_v * c + totals + row_totals[i]), axis=-1)
-                     + jnp.sum(gammaln(c + per_type + x) - gammaln(c + per_type), axis=(-2, -1)))
-            cdf = jnp.cumsum(jax.nn.softmax(score))
-            new = jnp.minimum(jnp.sum(cdf < u_i * cdf[-1]), num_types - 1)
-            return (per_type.at[new].add(x), sizes.at[new].add(1.0), z.at[i].set(new)), None
-
-        (_, _, z), _ = jax.lax.scan(move, (per_type, sizes, z), (order, u))
-        return z
-
-    return jax.vmap(one)(keys, start)
+    chains = np.arange(num_c)
+    rng = np.random.default_rng(seed)
+    for _ in range(int(sweeps)):
+        for i in rng.permutation(num_p):
+            x = rows[i]
+            per_type[chains, z[:, i]] -= x
+            sizes[chains, z[:, i]] -= 1.0
+            totals = per_type.sum(-1)  # [C, K, R]
+            score = (np.log(sizes + a)
+                     + np.sum(gammaln(num_v * c + totals) - gammaln(num_v * c + totals + row_totals[i]), axis=-1)
+                     + np.sum(gammaln(c + per_type + x) - gammaln(c + per_type), axis=(-2, -1)))
+            p = np.exp(score - score.max(1, keepdims=True))
+            cdf = np.cumsum(p, axis=1)
+            new = np.minimum((cdf < rng.random((num_c, 1)) * cdf[:, -1:]).sum(1), num_types - 1)
+            per_type[chains, new] += x
+            sizes[chains, new] += 1.0
+            z[:, i] = new
+    return z
 
 
 def co_assignment(counts: JointCounts, draws: dict) -> np.ndarray:
