@@ -8,8 +8,9 @@ truth among the posterior draws. Simulation is one jitted program (`simulate_typ
 replications are then fitted at once, ``jax.jit(jax.vmap(one_fit))`` over a hand-built
 numpyro ``hmc`` kernel (as `coadapt.inference.sbc` does for BAM).
 
-Every chain starts near the replication's hard-EM fit (`types_mixture.initial_params`), a
-function of the simulated counts only: starting at the true parameters would bias the ranks.
+Every chain starts where the fit pipeline starts it (`types_mixture.initial_params`: hard EM,
+then collapsed Gibbs), a function of the simulated counts only: starting at the true
+parameters would bias the ranks.
 
 **Label switching.** The mixture's posterior is invariant to permuting the ``K`` type labels,
 so a type's ``weights[k]`` or ``start[k]`` has no meaning shared between the truth and a draw
@@ -405,7 +406,7 @@ def _run(*, num_replications, num_types, num_tokens, num_participants, num_seque
 
 def _simulate_and_start(*, num_replications, num_types, num_tokens, num_participants, num_sequences, length,
                         concentration, weight_concentration, seed):
-    """``(fit key, TypesTruth, z0)``: the replications and every chain's start near its hard-EM fit."""
+    """``(fit key, TypesTruth, z0)``: the replications and every chain's start (`types_mixture.initial_params`)."""
     key_sim, key_fit = jax.random.split(jax.random.PRNGKey(seed))
     sim = simulate_types(key_sim, num_replications=num_replications, num_types=num_types, num_tokens=num_tokens,
                          num_participants=num_participants, num_sequences=num_sequences, length=length,
@@ -439,8 +440,7 @@ class Reliability(NamedTuple):
 def _co_all(keys, cs, ct, z0, **fit):
     def one(key, cs, ct, z0):
         post, stats = _one_fit(key, cs, ct, z0, **fit)
-        q = mixture.type_probabilities(JointCounts(cs, ct, None, fit["num_tokens"]), post)  # [D, P, K]
-        return jnp.einsum("dik,djk->ij", q, q) / q.shape[0], stats["divergences"]
+        return mixture.co_assignment(JointCounts(cs, ct, None, fit["num_tokens"]), post), stats["divergences"]
 
     return jax.vmap(one)(keys, cs, ct, z0)
 
@@ -451,7 +451,7 @@ def types_reliability(*, num_replications: int = 100, num_types: int = 2, num_to
     """Are the fitted type probabilities calibrated where the model is right? Pairs of participants.
 
     Replications are simulated from `mixture_model`'s prior and fitted as in `types_sbc` (one
-    NUTS chain from hard EM each). For every pair ``(i, j)`` the posterior probability that
+    NUTS chain each, started as the fit pipeline starts it). For every pair ``(i, j)`` the posterior probability that
     they share a type is set beside whether they do. On data this short (one sequence of
     ``length`` tokens by default) many probabilities lie in the middle of the range, so "of
     the pairs given 0.8, about 80% share a type" is tested directly; label-invariant, so no

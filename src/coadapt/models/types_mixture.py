@@ -25,8 +25,8 @@ Initialisation: started at random, a NUTS chain is often trapped in the *empty-t
 its prior; on the tests' 18-participant data 3 of 6 seeds put a chain there, its potential
 energy ~160 nats above the right mode's). Moving a participant to the empty type needs its
 whole chain to fit them first, so the chain never leaves. `initial_params` starts every chain
-near the hard-EM fit instead (types permuted at random per chain, probabilities mixed with a
-random Dirichlet draw so the chains start apart); pass it as ``MCMC.run(init_params=...)``.
+from the hard-EM split moved on by collapsed Gibbs sampling (`gibbs_assignments`), at
+parameters drawn given the split it reached; pass it as ``MCMC.run(init_params=...)``.
 
 Letters: C chains, D draws, P participants, K types, V tokens.
 """
@@ -521,7 +521,7 @@ def gibbs_assignments(counts: JointCounts, num_types: int, start, seed=0, *, swe
     return z
 
 
-def co_assignment(counts: JointCounts, draws: dict) -> np.ndarray:
+def co_assignment(counts: JointCounts, draws: dict) -> jax.Array:
     """``p(z_i = z_j | counts)`` estimated from posterior draws: the mean of ``sum_k q_ik q_jk``, ``[P, P]``.
 
     Given a draw the participants' types are independent, so ``p(z_i = z_j | theta_d) =
@@ -536,10 +536,9 @@ def co_assignment(counts: JointCounts, draws: dict) -> np.ndarray:
       >>> co_assignment(c, draws).tolist()
       [[1.0]]
     """
-    q = np.asarray(type_probabilities(counts, draws), np.float64)  # [D, P, K]
-    co = np.einsum("dik,djk->ij", q, q) / q.shape[0]
-    np.fill_diagonal(co, 1.0)
-    return co
+    q = type_probabilities(counts, draws)  # [D, P, K]
+    co = jnp.einsum("dik,djk->ij", q, q) / q.shape[0]
+    return jnp.where(jnp.eye(co.shape[0], dtype=bool), 1.0, co)  # jnp throughout: it also runs under jit
 
 
 def permutations(num_types: int) -> np.ndarray:
