@@ -1,6 +1,8 @@
 """Benchmark point-based value iteration (`coadapt.planning.point_based`); every figure is measured in this one run.
 
-For each builder's problem (Tiger, Tag, RockSample(7, 8)) it runs `point_based` for a time
+For each builder's problem (Tiger, Tag, Tag flattened with the robot's start unknown as in
+SARSOP's ``TagAvoid.pomdp``, solved through its observed classes, RockSample(7, 8)) it runs
+`point_based` for a time
 limit and prints the certified bounds at the start belief, the time at which the lower bound
 first came within 1% of SARSOP's published value, the final gap, and (Tiger) the grid
 solver's bounds beside them. Then the backup kernel: one jitted, vmapped batch of point-based
@@ -29,6 +31,8 @@ import numpy as np
 from coadapt.planning import solve, tiger_momdp
 from coadapt.planning.bounds import point_tables
 from coadapt.planning.classic import rocksample_momdp, tag_momdp, tag_start_weights
+from coadapt.planning.factoring import point_based_flat, prepare_flat
+from coadapt.planning.formats.joint import flatten_momdp
 from coadapt.planning.mdp import arrays_only
 from coadapt.planning.point_based import backup, point_based
 
@@ -72,10 +76,13 @@ def numpy_backup(m, lower, upper, x, b):
     return best_alpha, best_val, best_up
 
 
-def run(name, m, seconds, **kw):
-    r = point_based(m, time_limit=seconds, gap_tol=1e-4, progress=False, **kw)
+def run(name, m, seconds, flat=False, **kw):
+    if flat:
+        r = point_based_flat(prepare_flat(m), time_limit=seconds, gap_tol=1e-4, progress=False, **kw)
+    else:
+        r = point_based(m, time_limit=seconds, gap_tol=1e-4, progress=False, **kw)
     hist = r.bounds.history
-    ref = REFERENCE[name]
+    ref = REFERENCE[name.split(" ")[0]]
     hit = np.nonzero(hist[:, 1] >= ref - 0.01 * abs(ref))[0]
     within = f"{hist[hit[0], 0]:.1f} s" if len(hit) else "not reached"
     gap = (r.upper_bound - r.lower_bound) / abs(r.lower_bound)
@@ -88,7 +95,7 @@ def run(name, m, seconds, **kw):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--only", default="tiger,tag,rocksample")
+    ap.add_argument("--only", default="tiger,tag,tag-flat,rocksample")
     args = ap.parse_args()
     only = args.only.split(",")
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; time limit {args.seconds:g} s per problem")
@@ -100,6 +107,11 @@ def main():
     if "tag" in only:
         tag = run("tag", tag_momdp(), args.seconds, start_weights=tag_start_weights(), trajectories=32, depth=40,
                   max_upper=256, slots=256)
+    if "tag-flat" in only:  # SARSOP's TagAvoid.pomdp as it is: flat, the robot's start cell learnt after one step
+        flat = flatten_momdp(tag_momdp())
+        b0 = np.zeros(flat.num_hidden)
+        b0[:29 * 29] = 1.0 / (29 * 29)
+        run("tag (flat)", flat._replace(initial_belief=b0), args.seconds, flat=True)
     if "rocksample" in only:
         run("rocksample(7,8)", rocksample_momdp(7, 8), args.seconds, trajectories=16, depth=40, max_upper=128, slots=64)
     if tag is not None:

@@ -257,7 +257,7 @@ def test_hallway_sized_auto_goes_point_based_with_estimate_and_progress(tmp_path
 def test_lower_set_grows_to_hold_what_a_round_wanted_to_add(wanted, slots):
     """A set that filled in the middle of a round dropped that round's later improvements: it
     grows until the alphas the round wanted to add fit beside the ones pruning keeps."""
-    from coadapt.planning.point_based import _make_room
+    from coadapt.planning.point_based import _make_room, plain_root
 
     num_y, n = 6, 8
     eye = np.eye(num_y)  # alpha i is best at its witness belief e_i: pruning keeps all six
@@ -267,7 +267,7 @@ def test_lower_set_grows_to_hold_what_a_round_wanted_to_add(wanted, slots):
     upper = UpperSet(jnp.zeros((1, n, num_y)), jnp.zeros((1, n)), jnp.zeros(1, jnp.int32), jnp.zeros((1, n, num_y)),
                      jnp.zeros((1, n)), jnp.ones((1, 2, num_y)), jnp.ones((1, num_y)))
     b0 = jnp.full(num_y, 1.0 / num_y)
-    grown, _ = _make_room(lower, upper, jnp.asarray([0]), b0, 1 << 10, 256, successor=np.zeros((1, 2, 1), np.int32),
+    grown, _ = _make_room(lower, upper, plain_root([0], [1.0], b0), 1 << 10, 256, successor=np.zeros((1, 2, 1), np.int32),
                           wanted=None if wanted is None else np.asarray(wanted))
     assert grown.vectors.shape[1] == slots and int(grown.count[0]) == num_y
     np.testing.assert_array_equal(np.asarray(grown.vectors[0, :num_y]), eye)
@@ -299,7 +299,7 @@ def test_pruning_keeps_every_alpha_a_kept_plan_continues_with():
     """Alphas best at no stored belief are dropped, but not one that a kept alpha's plan goes on
     with (else the policy that acts by the best alpha could fall below the lower bound: on
     RockSample(7, 8) it achieved 18.7 against a bound of 20.7); the slots are renumbered."""
-    from coadapt.planning.point_based import _make_room
+    from coadapt.planning.point_based import _make_room, plain_root
 
     num_y, n = 2, 8
     # state 0: alpha 0 best at its witness, continuing with slot 2 of state 1; alpha 1 dominated, unreferenced
@@ -316,7 +316,7 @@ def test_pruning_keeps_every_alpha_a_kept_plan_continues_with():
     upper = UpperSet(jnp.zeros((2, n, num_y)), jnp.zeros((2, n)), jnp.zeros(2, jnp.int32), jnp.zeros((2, n, num_y)),
                      jnp.zeros((2, n)), jnp.ones((2, 1, num_y)), jnp.ones((2, num_y)))
     # the root in state 1 sees its alpha 2 as best there anyway: put it in state 0
-    kept, _ = _make_room(lower, upper, jnp.asarray([0]), jnp.asarray([0.5, 0.5]), 64, 64, successor=successor)
+    kept, _ = _make_room(lower, upper, plain_root([0], [1.0], jnp.asarray([0.5, 0.5])), 64, 64, successor=successor)
     assert np.asarray(kept.count).tolist() == [1, 2]
     np.testing.assert_array_equal(np.asarray(kept.vectors[0, 0]), [1.0, 1.0])
     # state 1 keeps [-4, -4] (referenced by [3, 3]) and [3, 3], in that order; [-5, -5] goes

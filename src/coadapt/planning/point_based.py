@@ -224,21 +224,76 @@ class _Round(NamedTuple):
     visited: jax.Array  # int32 []: beliefs backed up
 
 
-def _root_bounds(lower, upper, starts, weights, b0):
-    """``(lower, upper)`` at the root: the start states' bounds at ``b0``, weighted; and each start's gap."""
-    lo = jax.vmap(lambda x: lower_value(lower, x, b0)[0])(starts)
-    up = jax.vmap(lambda x: upper_value(upper, x, b0))(starts)
-    return weights @ lo, weights @ up, up - lo
+class Root(NamedTuple):
+    """Where the solve starts: a first step ("root") whose successors are MOMDP beliefs.
+
+    The bounds at the root are ``max_a reward[a] + discount (sum_s V(x[a, s], b[a, s]) + rest[a])``
+    with ``V`` either bound at unnormalised beliefs (so each start carries its weight). A start
+    in known observed states is the case ``A0 = 1``, ``reward = 0``, ``discount = 1`` (`plain_root`);
+    a flat model whose start spans several observed parts (`coadapt.planning.factoring`) takes the
+    first step here, and its successors that span several parts enter as ``rest``.
+
+    Attributes:
+      reward: ``[A0]`` expected first reward of each first action.
+      x: int32 ``[A0, S]`` observed state of each successor.
+      b: ``[A0, S, Y]`` its unnormalised belief (mass its probability; 0 pads).
+      rest_lower: ``[A0]`` a lower bound of the successors not in ``b`` (weighted).
+      rest_upper: ``[A0]`` an upper bound of them.
+      discount: ``[]`` the first step's discount.
+    """
+
+    reward: jax.Array
+    x: jax.Array
+    b: jax.Array
+    rest_lower: jax.Array
+    rest_upper: jax.Array
+    discount: jax.Array
 
 
-def _trajectories(t, lower, upper, key, starts, start_logits, b0, eps, num: int, depth: int, explore: float = 0.0):
+def plain_root(starts, weights, b0, dtype=jnp.float32) -> Root:
+    """The `Root` of a start over observed states ``starts [S]`` (``weights [S]``), each with belief ``b0 [Y]``."""
+    w = jnp.asarray(weights, dtype)
+    zero = jnp.zeros(1, dtype)
+    return Root(zero, jnp.asarray(starts, jnp.int32)[None], (w[:, None] * jnp.asarray(b0, dtype))[None], zero, zero,
+                jnp.asarray(1.0, dtype))
+
+
+def _root_bounds(lower, upper, root: Root):
+    """At the root: ``(lower, upper, gap [A0, S], q_lower [A0], q_upper [A0])``, each start's gap weighted by its mass."""
+    lo = jax.vmap(jax.vmap(lambda x, b: lower_value(lower, x, b)[0]))(root.x, root.b)
+    up = jax.vmap(jax.vmap(lambda x, b: upper_value(upper, x, b)))(root.x, root.b)
+    q_lo = root.reward + root.discount * (lo.sum(1) + root.rest_lower)
+    q_up = root.reward + root.discount * (up.sum(1) + root.rest_upper)
+    return q_lo.max(), q_up.max(), up - lo, q_lo, q_up
+
+
+def _start_choices(root: Root, gap, q_lo, q_up):
+    """The starts of trajectories: ``(x [2, S], b [2, S, Y] normalised, logits [2, S])``, row 0 after
+    the upper bound's best first action, row 1 after the lower bound's; drawn by weighted gap."""
+    a = jnp.stack([jnp.argmax(q_up), jnp.argmax(q_lo)])
+    b = root.b[a]
+    mass = b.sum(-1)
+    g = gap[a]
+    logits = jnp.where(mass > 0, jnp.log(jnp.where((g > 0) & (mass > 0), g, 1e-38)), -jnp.inf)
+    return root.x[a], b / jnp.maximum(mass, 1e-30)[..., None], logits
+
+
+def _trajectories(t, lower, upper, key, choices, eps, num: int, depth: int, explore: float = 0.0):
     """``num`` trajectories of ``depth`` steps (restarting at the root): ``x [D, T]``, ``b [D, T, Y]``, ``live [D, T]``.
 
     Even ones follow the upper bound's greedy action and the weighted excess gap (HSVI); odd
     ones follow the lower bound's greedy action and its own branch probabilities (where the
     excess gap is positive), so the lower policy's reachable beliefs get backed up too."""
 
+    start_x, start_b, start_logits = choices
+
     def one(key, follow_lower):
+        row = follow_lower.astype(jnp.int32)
+
+        def pick_start(key):
+            s = jax.random.categorical(key, start_logits[row])
+            return start_x[row, s], start_b[row, s]
+
         def step(carry, key):
             x, b, t_idx = carry
             key, pick, coin, other = jax.random.split(key, 4)
@@ -260,13 +315,13 @@ def _trajectories(t, lower, upper, key, starts, start_logits, b0, eps, num: int,
             nb = beta[a, k, o] / jnp.maximum(mass[k, o], 1e-30)
             nx = t.successor[x, a, k]
             restart = ~live | (weight.sum() <= 0)  # nothing below worth visiting: start again at the root
-            x_new = starts[jax.random.categorical(pick, start_logits)]
-            nxt = (jnp.where(restart, x_new, nx), jnp.where(restart, b0, nb), jnp.where(restart, 0, t_idx + 1))
+            x_new, b_new = pick_start(pick)
+            nxt = (jnp.where(restart, x_new, nx), jnp.where(restart, b_new, nb), jnp.where(restart, 0, t_idx + 1))
             return nxt, (x, b, live)
 
         key, pick = jax.random.split(key)
-        x_first = starts[jax.random.categorical(pick, start_logits)]
-        _, out = jax.lax.scan(step, (x_first, b0, jnp.asarray(0)), jax.random.split(key, depth))
+        x_first, b_first = pick_start(pick)
+        _, out = jax.lax.scan(step, (x_first, b_first, jnp.asarray(0)), jax.random.split(key, depth))
         return out
 
     xs, bs, live = jax.vmap(one, out_axes=1)(jax.random.split(key, num), jnp.arange(num) % 2 == 1)
@@ -286,12 +341,11 @@ def _per_state(xs, keep, num_x: int):
 
 
 @partial(jax.jit, static_argnames=("num", "depth", "explore"))
-def _round(t: PointTables, lower: LowerSet, upper: UpperSet, key, starts, weights, b0, num: int, depth: int,
+def _round(t: PointTables, lower: LowerSet, upper: UpperSet, key, root: Root, num: int, depth: int,
            explore: float = 0.1) -> _Round:
-    lb0, ub0, gaps = _root_bounds(lower, upper, starts, weights, b0)
+    lb0, ub0, gaps, q_lo, q_up = _root_bounds(lower, upper, root)
     eps = 0.5 * (ub0 - lb0)
-    logits = jnp.log(jnp.where(weights * gaps > 0, weights * gaps, 1e-38))
-    xs, bs, live = _trajectories(t, lower, upper, key, starts, logits, b0, eps, num, depth, explore)
+    xs, bs, live = _trajectories(t, lower, upper, key, _start_choices(root, gaps, q_lo, q_up), eps, num, depth, explore)
 
     def back(carry, inputs):
         lo, up, over, wanted = carry
@@ -308,7 +362,7 @@ def _round(t: PointTables, lower: LowerSet, upper: UpperSet, key, starts, weight
 
     start = (lower, upper, jnp.asarray(False), jnp.zeros(lower.count.shape[0], jnp.int32))
     (lower, upper, over, wanted), _ = jax.lax.scan(back, start, (xs, bs, live), reverse=True)
-    lb, ub, _ = _root_bounds(lower, upper, starts, weights, b0)
+    lb, ub = _root_bounds(lower, upper, root)[:2]
     return _Round(lower, upper, lb, ub, over, wanted, live.sum().astype(jnp.int32))
 
 
@@ -316,7 +370,7 @@ def _round(t: PointTables, lower: LowerSet, upper: UpperSet, key, starts, weight
 
 
 @jax.jit
-def _witnessed(lower: LowerSet, upper: UpperSet, starts, b0):
+def _witnessed(lower: LowerSet, upper: UpperSet, root: Root):
     """bool ``[X, N]``: alphas that are best at a stored belief of their state (an alpha's or an
     upper point's), at the root, or at the uniform belief."""
     num_x, n, _ = lower.vectors.shape
@@ -327,9 +381,10 @@ def _witnessed(lower: LowerSet, upper: UpperSet, starts, b0):
         best = jnp.argmax(jnp.where(live[:, None, :], score, -jnp.inf), -1)  # [X, M]
         used = jnp.arange(beliefs.shape[1])[None, :] < count[:, None]
         hit = hit.at[jnp.arange(num_x)[:, None], best].max(used)
-    root = jnp.argmax(jnp.where(live[starts], lower.vectors[starts] @ b0, -jnp.inf), axis=1)
+    starts, b0 = root.x.reshape(-1), root.b.reshape(-1, root.b.shape[-1])
+    best = jnp.argmax(jnp.where(live[starts], jnp.einsum("sny,sy->sn", lower.vectors[starts], b0), -jnp.inf), axis=1)
     centre = jnp.argmax(jnp.where(live, lower.vectors.sum(-1), -jnp.inf), axis=1)  # every state keeps one (terminal ones too)
-    return hit.at[starts, root].set(True).at[jnp.arange(num_x), centre].set(True) & live
+    return hit.at[starts, best].set(True).at[jnp.arange(num_x), centre].set(True) & live
 
 
 def _compact(keep: np.ndarray, *arrays):
@@ -370,7 +425,7 @@ def _renumber(keep: np.ndarray, lower: LowerSet, successor: np.ndarray) -> np.nd
     return np.where(succ >= 0, new[nx, np.maximum(succ, 0)], -1).astype(np.int32)
 
 
-def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max_upper: int, *, successor,
+def _make_room(lower: LowerSet, upper: UpperSet, root: Root, max_slots: int, max_upper: int, *, successor,
                wanted=None):
     """Prune unwitnessed alphas, and the upper points that lower the bound least once ``max_upper``
     slots are full; double a set's slots when a quarter of them is not free, and the lower
@@ -382,7 +437,7 @@ def _make_room(lower: LowerSet, upper: UpperSet, starts, b0, max_slots: int, max
     alpha still achieves at least the lower bound. Dropping upper points keeps the bound
     certified (any subset of valid points gives one); the root's best bound so far is kept
     by the caller."""
-    keep = _continued(np.asarray(_witnessed(lower, upper, starts, b0)), lower, np.asarray(successor))
+    keep = _continued(np.asarray(_witnessed(lower, upper, root)), lower, np.asarray(successor))
     succ = _renumber(keep, lower, np.asarray(successor))
     count, (vec, act, bel, succ) = _compact(keep, np.asarray(lower.vectors), np.asarray(lower.actions),
                                             np.asarray(lower.beliefs), succ)
@@ -491,7 +546,7 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
                 trajectories: int = 16, depth: Optional[int] = None, slots: int = 128, max_slots: int = 1 << 14,
                 max_upper: int = 256,
                 dtype=jnp.float32, seed: int = 0, progress: bool = True, progress_every: float = 2.0,
-                start_weights=None) -> PointResult:
+                start_weights=None, root: Optional[Root] = None) -> PointResult:
     """Solve a MOMDP by point-based value iteration until the gap or the time limit is reached.
 
     Args:
@@ -509,6 +564,8 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
       progress: print a line with both bounds to stderr every ``progress_every`` seconds.
       start_weights: ``[X]`` a distribution of the start over observed states, each with the
         initial belief (default: all on ``initial_state``); the bounds are its expectation.
+      root: a `Root` first step instead (``start_weights`` and the initial state and belief are
+        then unused): the bounds are at the root.
 
     Returns:
       A `PointResult`.
@@ -524,7 +581,7 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
             return point_based(momdp, time_limit=time_limit, gap_tol=gap_tol, max_rounds=max_rounds, trajectories=trajectories,
                                depth=depth, slots=slots, max_slots=max_slots, max_upper=max_upper, dtype=dtype, seed=seed,
                                progress=progress,
-                               progress_every=progress_every, start_weights=start_weights)
+                               progress_every=progress_every, start_weights=start_weights, root=root)
     start = time.perf_counter()
     cast = lambda a: None if a is None else jnp.asarray(a, dtype)
     m = arrays_only(momdp)._replace(branch_prob=cast(momdp.branch_prob), observation=cast(momdp.observation),
@@ -533,22 +590,23 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
     depth = depth or default_depth(float(m.discount))
     t = point_tables(m, dtype)
     lower, upper = _initial_sets(m, t, slots)
-    if start_weights is None:
-        starts, weights = np.asarray([int(m.initial_state)]), np.ones(1)
+    if root is not None:
+        root = Root(*(jnp.asarray(v, jnp.int32 if i == 1 else dtype) for i, v in enumerate(root)))
+    elif start_weights is None:
+        root = plain_root([int(m.initial_state)], [1.0], m.initial_belief, dtype)
     else:
         w = np.asarray(start_weights, np.float64)
         starts = np.nonzero(w > 0)[0]
-        weights = w[starts] / w[starts].sum()
-    starts, weights, b0 = jnp.asarray(starts, jnp.int32), jnp.asarray(weights, dtype), m.initial_belief
+        root = plain_root(starts, w[starts] / w[starts].sum(), m.initial_belief, dtype)
     key = jax.random.PRNGKey(seed)
-    lo0, up0, _ = _root_bounds(lower, upper, starts, weights, b0)
+    lo0, up0 = _root_bounds(lower, upper, root)[:2]
     lb, ub = float(lo0), float(up0)
     history, rounds, last_print = [(time.perf_counter() - start, lb, ub)], 0, -math.inf
     durations = [0.0, math.inf]  # the last two rounds' seconds: a round expected to end past the limit is not started
     while rounds < max_rounds and not _closed(lb, ub, gap_tol) and time.perf_counter() - start + min(durations) < time_limit:
         began = time.perf_counter()
         key, sub = jax.random.split(key)
-        r = _round(t, lower, upper, sub, starts, weights, b0, num=trajectories, depth=depth)
+        r = _round(t, lower, upper, sub, root, num=trajectories, depth=depth)
         lower, upper, rounds = r.lower, r.upper, rounds + 1
         # keep the best certified bounds seen (a pruned upper set can read higher at the root than an earlier one)
         lb, ub = max(lb, float(r.lower_bound)), min(ub, float(r.upper_bound))
@@ -557,7 +615,7 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
         history.append((now, lb, ub))
         full = max(int(np.asarray(lower.count).max()) / lower.vectors.shape[1], int(np.asarray(upper.count).max()) / upper.beliefs.shape[1])
         if bool(r.overflow) or full > 0.75:
-            lower, upper = _make_room(lower, upper, starts, b0, max_slots, max_upper, successor=t.successor, wanted=r.wanted)
+            lower, upper = _make_room(lower, upper, root, max_slots, max_upper, successor=t.successor, wanted=r.wanted)
         if progress and (now - last_print >= progress_every or _closed(lb, ub, gap_tol)):
             last_print = now
             print(f"[coadapt solve/point] round {rounds:5d}  {now:7.1f} s  alphas {int(np.asarray(lower.count).sum()):6d}  "

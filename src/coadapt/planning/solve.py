@@ -463,20 +463,28 @@ def grid_estimate(m: MOMDP, resolution: int, itemsize: int = 4) -> dict:
 def _point_solution(momdp: MOMDP, dtype, progress: bool, time_limit, gap_tol: float, memory_limit: int, seed: int,
                     start: float) -> Solution:
     """`solve` by point-based value iteration: refused at once when its sets cannot fit ``memory_limit``."""
+    from coadapt.planning.factoring import point_based_flat, prepare_flat
     from coadapt.planning.point_based import estimate, point_based
 
-    est = estimate(momdp, itemsize=np.dtype(dtype).itemsize)
+    flat = prepare_flat(momdp, dtype) if momdp.num_states == 1 and momdp.num_branches == 1 else None
+    target = momdp if flat is None else flat.factored.momdp
+    if flat is not None and progress:
+        print(f"[coadapt solve] the observations keep part of the state known: {target.num_states} observed classes of at "
+              f"most {target.num_hidden} of the {momdp.num_hidden} states; solving over them "
+              f"(coadapt.planning.factoring)", file=sys.stderr, flush=True)
+    est = estimate(target, itemsize=np.dtype(dtype).itemsize)
     if est["bytes"] > memory_limit:
-        raise ValueError(f"solve(method='point'): {momdp.num_states} observed states x {momdp.num_hidden} hidden values "
+        raise ValueError(f"solve(method='point'): {target.num_states} observed states x {target.num_hidden} hidden values "
                          f"need about {_size(est['bytes'])} for the smallest sets (memory limit {_size(memory_limit)}); "
                          f"factor the model (observed parts as observed states) or raise memory_limit")
     if progress:
-        print(f"[coadapt solve] point-based estimate: {momdp.num_states} observed states x {momdp.num_hidden} hidden values, "
+        print(f"[coadapt solve] point-based estimate: {target.num_states} observed states x {target.num_hidden} hidden values, "
               f"{est['points']} beliefs backed up per round, about {_size(est['bytes'])} at the start, "
               f"{est['flops']:.2e} multiply-adds per round; time limit {60.0 if time_limit is None else time_limit:g} s",
               file=sys.stderr, flush=True)
-    r = point_based(momdp, time_limit=60.0 if time_limit is None else time_limit, gap_tol=gap_tol, dtype=dtype, seed=seed,
-                    progress=progress)
+    options = dict(time_limit=60.0 if time_limit is None else time_limit, gap_tol=gap_tol, dtype=dtype, seed=seed,
+                   progress=progress)
+    r = point_based(momdp, **options) if flat is None else point_based_flat(flat, **options)
     b = r.bounds
     return Solution("point", b.upper.values, None, jnp.moveaxis(b.upper.q, 1, 2), r.lower_bound, r.upper_bound, r.lower_bound,
                     r.upper_bound - r.lower_bound, b.rounds, time.perf_counter() - start, b)
