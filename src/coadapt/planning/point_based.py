@@ -269,8 +269,10 @@ def _root_bounds(lower, upper, root: Root):
 
 def _start_choices(root: Root, gap, q_lo, q_up):
     """The starts of trajectories: ``(x [2, S], b [2, S, Y] normalised, logits [2, S])``, row 0 after
-    the upper bound's best first action, row 1 after the lower bound's; drawn by weighted gap."""
-    a = jnp.stack([jnp.argmax(q_up), jnp.argmax(q_lo)])
+    the upper bound's best first action, row 1 after the lower bound's (among those with a start to
+    sample); drawn by weighted gap."""
+    some = (root.b.sum(-1) > 0).any(-1)  # first actions with a successor to start from (not all spanning parts)
+    a = jnp.stack([jnp.argmax(jnp.where(some, q_up, -jnp.inf)), jnp.argmax(jnp.where(some, q_lo, -jnp.inf))])
     b = root.b[a]
     mass = b.sum(-1)
     g = gap[a]
