@@ -268,16 +268,15 @@ def _root_bounds(lower, upper, root: Root):
 
 
 def _start_choices(root: Root, gap, q_lo, q_up):
-    """The starts of trajectories: ``(x [2, S], b [2, S, Y] normalised, logits [2, S])``, row 0 after
-    the upper bound's best first action, row 1 after the lower bound's (among those with a start to
-    sample); drawn by weighted gap."""
-    some = (root.b.sum(-1) > 0).any(-1)  # first actions with a successor to start from (not all spanning parts)
-    a = jnp.stack([jnp.argmax(jnp.where(some, q_up, -jnp.inf)), jnp.argmax(jnp.where(some, q_lo, -jnp.inf))])
-    b = root.b[a]
-    mass = b.sum(-1)
-    g = gap[a]
-    logits = jnp.where(mass > 0, jnp.log(jnp.where((g > 0) & (mass > 0), g, 1e-38)), -jnp.inf)
-    return root.x[a], b / jnp.maximum(mass, 1e-30)[..., None], logits
+    """The starts of trajectories: ``(x [A0, S], b [A0, S, Y] normalised, logits [A0, S], first [2],
+    some [A0])``: each first action's successors drawn by weighted gap; the first action after
+    the upper bound (row 0) and the lower bound (row 1), among those with a start to sample
+    (``some``)."""
+    mass = root.b.sum(-1)
+    some = (mass > 0).any(-1)  # first actions with a successor to start from (not all spanning parts)
+    first = jnp.stack([jnp.argmax(jnp.where(some, q_up, -jnp.inf)), jnp.argmax(jnp.where(some, q_lo, -jnp.inf))])
+    logits = jnp.where(mass > 0, jnp.log(jnp.where((gap > 0) & (mass > 0), gap, 1e-38)), -jnp.inf)
+    return root.x, root.b / jnp.maximum(mass, 1e-30)[..., None], logits, first, some
 
 
 def _trajectories(t, lower, upper, key, choices, eps, num: int, depth: int, explore: float = 0.0):
@@ -287,14 +286,17 @@ def _trajectories(t, lower, upper, key, choices, eps, num: int, depth: int, expl
     ones follow the lower bound's greedy action and its own branch probabilities (where the
     excess gap is positive), so the lower policy's reachable beliefs get backed up too."""
 
-    start_x, start_b, start_logits = choices
+    start_x, start_b, start_logits, first, some = choices
 
     def one(key, follow_lower):
         row = follow_lower.astype(jnp.int32)
 
-        def pick_start(key):
-            s = jax.random.categorical(key, start_logits[row])
-            return start_x[row, s], start_b[row, s]
+        def pick_start(key):  # a first step (its action explored as any other), then a successor
+            coin, other, which = jax.random.split(key, 3)
+            a = jnp.where(jax.random.uniform(coin) < explore, jax.random.categorical(other, jnp.where(some, 0.0, -jnp.inf)),
+                          first[row])
+            s = jax.random.categorical(which, start_logits[a])
+            return start_x[a, s], start_b[a, s]
 
         def step(carry, key):
             x, b, t_idx = carry
