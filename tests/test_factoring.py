@@ -116,3 +116,18 @@ def test_flat_tag_with_an_unknown_start_solves_through_its_classes():
     b0[: 29 * 29] = 1.0 / (29 * 29)
     r = point_based_flat(prepare_flat(flat._replace(initial_belief=b0)), time_limit=60, progress=False)
     assert -6.1 < r.lower_bound < r.upper_bound
+
+
+def test_a_solution_through_the_classes_saves_and_loads_and_acts_the_same(tmp_path):
+    from coadapt.planning.store import load_solution, save_solution
+
+    flat = merged_flat(seed=1)
+    sol = solve(flat, method="point", time_limit=2, progress=False)
+    save_solution(sol, flat, tmp_path / "flat.npz")
+    back = load_solution(tmp_path / "flat.npz")
+    assert back.lower_bound == sol.lower_bound and back.upper_bound == sol.upper_bound
+    for a, b in zip(jax.tree_util.tree_leaves(sol.nodes), jax.tree_util.tree_leaves(back.nodes)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    pol, pol_back = alpha_policy(sol, flat), alpha_policy(back, flat)
+    v, v_back = (evaluate_policy(flat, p, jax.random.PRNGKey(3), 256) for p in (pol, pol_back))
+    assert v.mean == v_back.mean
