@@ -83,7 +83,8 @@ class Factored(NamedTuple):
 
     Attributes:
       momdp: the MOMDP: ``X`` classes, ``Y`` the largest class (smaller ones padded with
-        values no belief reaches).
+        values no belief reaches); its initial state and belief are placeholders, the start
+        is ``root``.
       state_class: int ``[S]`` each flat state's class.
       position: int ``[S]`` its hidden value in the class.
       root: the `coadapt.planning.point_based.Root` of the flat start (NumPy arrays).
@@ -155,14 +156,14 @@ def factor_flat(m: MOMDP, blind_values: np.ndarray, fib: np.ndarray, max_share: 
     o_tab[cls, :, pos] = np.take_along_axis(obs.transpose(1, 0, 2), local[cls][:, None, :], axis=2)
     o_tab[cls, :, pos] *= (np.arange(num_local)[None, :] < emitted[cls].sum(1)[:, None])[:, None, :]
     rew[cls, :, pos] = reward.T
-    for x in range(num_x):
-        states = order[np.cumsum(sizes)[x] - sizes[x]:np.cumsum(sizes)[x]]
+    members = np.split(order, np.cumsum(sizes)[:-1])  # each class's flat states, by position
+    for x, states in enumerate(members):
         for a in range(num_a):
             nxt = np.nonzero(reach[x, a])[0]
             succ[x, a, :len(nxt)] = nxt
             succ[x, a, len(nxt):] = nxt[0]
             for k, c in enumerate(nxt):
-                block = trans[a][np.ix_(states, order[np.cumsum(sizes)[c] - sizes[c]:np.cumsum(sizes)[c]])]
+                block = trans[a][np.ix_(states, members[c])]
                 mass = block.sum(1)
                 bp[x, a, k, :len(states)] = mass
                 live = mass > 0

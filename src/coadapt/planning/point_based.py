@@ -31,7 +31,8 @@ round). Bounds are in the solve's dtype (float32 by default: certificates hold u
 rounding, about 1e-6 relative).
 
 Letters: X observed states, Y hidden values, A actions, K branches, O observations, N / M
-lower / upper slots per observed state, T trajectories per round, D their depth.
+lower / upper slots per observed state, T trajectories per round, D their depth; A0 and S the
+first actions and successors of a `Root` (the start).
 """
 
 from __future__ import annotations
