@@ -86,10 +86,11 @@ def test_the_factored_model_is_a_valid_momdp_with_the_flat_tables():
 def test_bounds_through_the_classes_bracket_the_flat_optimum_and_agree_with_the_flat_solve(x64):
     flat = merged_flat(seed=1)
     lo, hi = infinite_bracket(flat, 7)
-    r = point_based_flat(prepare_flat(flat, jnp.float64), time_limit=5, gap_tol=1e-6, dtype=jnp.float64, progress=False,
-                         trajectories=8, slots=16)
+    r = point_based_flat(prepare_flat(flat, jnp.float64), time_limit=60, max_rounds=1, gap_tol=1e-6, dtype=jnp.float64,
+                         progress=False, trajectories=8, slots=16)
     assert r.bounds.rounds > 0 and r.lower_bound <= hi + 1e-9 and r.upper_bound >= lo - 1e-9
-    plain = point_based(flat, time_limit=5, gap_tol=1e-6, dtype=jnp.float64, progress=False, trajectories=8, slots=16)
+    plain = point_based(flat, time_limit=60, max_rounds=1, gap_tol=1e-6, dtype=jnp.float64, progress=False, trajectories=8,
+                        slots=16)
     assert r.lower_bound <= plain.upper_bound + 1e-9 and plain.lower_bound <= r.upper_bound + 1e-9
     # the start's successors that span classes are bounded by the blind policies and the fast
     # informed bound (`coadapt.planning.factoring`): a little looser than the flat solve here
@@ -110,12 +111,13 @@ def test_the_flat_policy_achieves_the_bound_and_solve_says_it_factors(capsys):
 @pytest.mark.slow
 def test_flat_tag_with_an_unknown_start_solves_through_its_classes():
     """The builder's Tag, flattened and started anywhere (as SARSOP's TagAvoid.pomdp): a
-    certified lower bound near -6 after 60 s (the known start reaches about -5.83)."""
+    certified lower bound near -6 after 60 s (-6.02 on two quiet cores; the known start reaches
+    about -5.83, and solved flat, without its classes, the bound stays near -9)."""
     flat = flatten_momdp(tag_momdp())
     b0 = np.zeros(flat.num_hidden)
     b0[: 29 * 29] = 1.0 / (29 * 29)
     r = point_based_flat(prepare_flat(flat._replace(initial_belief=b0)), time_limit=60, progress=False)
-    assert -6.1 < r.lower_bound < r.upper_bound
+    assert -6.3 < r.lower_bound < r.upper_bound  # margin for a shared machine
 
 
 def test_a_solution_through_the_classes_saves_and_loads_and_acts_the_same(tmp_path):

@@ -241,12 +241,14 @@ class FlatStart(NamedTuple):
       factored: its `Factored` form.
       blind: ``[A, S]`` the blind policies' values (each action for ever).
       fib: ``[A, S]`` its fast informed bound.
+      tables: its `coadapt.planning.bounds.PointTables` (for the backup at the start).
     """
 
     model: MOMDP
     factored: Factored
     blind: np.ndarray
     fib: np.ndarray
+    tables: tuple
 
 
 def prepare_flat(m: MOMDP, dtype=None) -> Optional[FlatStart]:
@@ -271,14 +273,14 @@ def prepare_flat(m: MOMDP, dtype=None) -> Optional[FlatStart]:
     q_mdp, blind = known_state_values(t, jnp.arange(m.num_actions, dtype=jnp.int32)[:, None], tol=tol)
     fib = np.asarray(fast_informed_bound(t, q_mdp, tol=tol)[0])[0]  # [A, S]
     blind = np.asarray(blind)[:, 0]  # [A, S]: each action for ever
-    return FlatStart(m, factor_flat(m, blind, fib, classes=cls), blind, fib)
+    return FlatStart(m, factor_flat(m, blind, fib, classes=cls), blind, fib, t)
 
 
 def point_based_flat(flat: FlatStart, **options):
     """Point-based value iteration on a flat model through its observed classes (from `prepare_flat`).
 
     The bounds are the flat model's at its start, and the returned sets are the flat model's
-    (`flat_lower_set`, with the root's backup added), so `coadapt.planning.alpha_policy`
+    (`flat_lower_set`, with the flat backup at the start added), so `coadapt.planning.alpha_policy`
     acts on the flat model as it is. ``options`` go to `coadapt.planning.point_based.point_based`.
 
     Example:
@@ -288,40 +290,27 @@ def point_based_flat(flat: FlatStart, **options):
       >>> r.bounds.lower.vectors.shape[2], r.lower_bound <= r.upper_bound
       (870, True)
     """
-    from coadapt.planning.point_based import LowerSet, PointBounds, PointResult, Root, UpperSet, point_based
+    from coadapt.planning.point_based import LowerSet, PointBounds, PointResult, Root, UpperSet, backup, point_based
 
     start = time.perf_counter()
-    m, f, blind, fib = flat
+    m, f, blind, fib, t = flat
     num_a, num_s = m.num_actions, m.num_hidden
     r = point_based(f.momdp, root=Root(*f.root), **options)
     low = r.bounds.lower
     vectors, actions = flat_lower_set(f, low.vectors, low.actions, low.count, blind, np.arange(num_a))
-    alpha, action, value = root_backup(m, vectors)
-    vectors, actions = np.concatenate([vectors, alpha[None]]), np.append(actions, action).astype(np.int32)
-    b0 = np.asarray(m.initial_belief, np.float64)
-    lb = max(r.lower_bound, value)
-    ub = min(r.upper_bound, float((fib @ b0).max()))
     n = vectors.shape[0]
+    empty = np.zeros((1, 1, num_s), vectors.dtype)
+    upper = UpperSet(empty, np.zeros((1, 1), vectors.dtype), np.zeros(1, np.int32), empty, np.zeros((1, 1), vectors.dtype),
+                     fib[None].astype(vectors.dtype), fib.max(0)[None].astype(vectors.dtype))
     lower = LowerSet(vectors[None], actions[None], np.asarray([n], np.int32), np.zeros((1, n, num_s), vectors.dtype),
                      np.full((1, n, 1, m.num_observations), -1, np.int32))  # no witnesses or continuations: not pruned again
-    upper = UpperSet(np.zeros((1, 1, num_s)), np.zeros((1, 1)), np.zeros(1, np.int32), np.zeros((1, 1, num_s)), np.zeros((1, 1)),
-                     fib[None], fib.max(0)[None])
+    # the flat model's own backup at its start: its alpha joins the set, so the flat policy's first action is the bound's
+    b0 = np.asarray(m.initial_belief, vectors.dtype)
+    alpha, action, value, _ = backup(t, lower, upper, 0, b0)
+    vectors, actions = np.concatenate([vectors, np.asarray(alpha)[None]]), np.append(actions, int(action)).astype(np.int32)
+    lower = LowerSet(vectors[None], actions[None], np.asarray([n + 1], np.int32), np.zeros((1, n + 1, num_s), vectors.dtype),
+                     np.full((1, n + 1, 1, m.num_observations), -1, np.int32))
+    lb = max(r.lower_bound, float(value))
+    ub = min(r.upper_bound, float((fib @ np.asarray(m.initial_belief, np.float64)).max()))
     bounds = PointBounds(lower, upper, r.bounds.rounds, r.bounds.history)
     return PointResult(bounds, lb, ub, time.perf_counter() - start)
-
-
-def root_backup(m: MOMDP, vectors: np.ndarray):
-    """The point-based backup of flat alphas ``vectors [N, S]`` at the flat start: ``(alpha [S], action, value)``."""
-    trans = hidden_or_identity(m)[0, :, 0]
-    obs = np.asarray(m.observation, np.float64)[0]
-    reward = np.asarray(m.reward, np.float64)[0]
-    b0 = np.asarray(m.initial_belief, np.float64)
-    v = np.asarray(vectors)
-    best_alpha, best_value, best_a = None, -np.inf, 0
-    for a in range(m.num_actions):
-        beta = (b0 @ trans[a])[None, :] * obs[a].T  # [O, S']
-        chosen = v[np.argmax(beta.astype(v.dtype) @ v.T, axis=1)].astype(np.float64)  # [O, S'] the best alpha after each o
-        alpha = reward[a] + float(m.discount) * trans[a] @ (obs[a] * chosen.T).sum(1)
-        if alpha @ b0 > best_value:
-            best_alpha, best_value, best_a = alpha, float(alpha @ b0), a
-    return best_alpha.astype(vectors.dtype), best_a, best_value
