@@ -286,7 +286,7 @@ def point_based_flat(flat: FlatStart, **options):
     Example:
       >>> from coadapt.planning.classic import tag_momdp
       >>> from coadapt.planning.formats.joint import flatten_momdp
-      >>> r = point_based_flat(prepare_flat(flatten_momdp(tag_momdp())), time_limit=5, progress=False)
+      >>> r = point_based_flat(prepare_flat(flatten_momdp(tag_momdp())), max_rounds=1, progress=False)
       >>> r.bounds.lower.vectors.shape[2], r.lower_bound <= r.upper_bound
       (870, True)
     """
