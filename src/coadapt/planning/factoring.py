@@ -173,15 +173,14 @@ def factor_flat(m: MOMDP, blind_values: np.ndarray, fib: np.ndarray, max_share: 
     fm = MOMDP(successor=succ, branch_prob=bp, observation=o_tab, reward=rew, terminal=np.zeros(num_x, bool),
                discount=np.asarray(m.discount, np.float64), initial_state=np.asarray(int(cls[np.argmax(m.initial_belief)]), np.int32),
                initial_belief=np.full(num_y, 1.0 / num_y), hidden_transition=ht, action_labels=tuple(m.action_labels))
-    root = _root(m, cls, pos, num_x, num_y, blind_values, fib)
+    root = _root(m, trans, obs, cls, pos, num_y, blind_values, fib)
     floor = min(0.0, float(reward.min())) / (1.0 - float(m.discount))
     return Factored(fm, cls, pos, root, floor)
 
 
-def _root(m: MOMDP, cls, pos, num_x: int, num_y: int, blind_values, fib):
-    """The flat start's first step: ``(reward [A], x [A, O], b [A, O, Y], rest_lower [A], rest_upper [A], discount)``."""
-    trans = hidden_or_identity(m)[0, :, 0]
-    obs = np.asarray(m.observation, np.float64)[0]
+def _root(m: MOMDP, trans, obs, cls, pos, num_y: int, blind_values, fib):
+    """The flat start's first step (``trans [A, S, S']``, ``obs [A, S', O]`` the flat tables):
+    ``(reward [A], x [A, O], b [A, O, Y], rest_lower [A], rest_upper [A], discount)``."""
     b0 = np.asarray(m.initial_belief, np.float64)
     num_a, num_o = trans.shape[0], obs.shape[2]
     x = np.zeros((num_a, num_o), np.int32)
@@ -230,7 +229,8 @@ def _worth_it(sizes: np.ndarray, max_share: float) -> bool:
 
 def _require_flat(m: MOMDP) -> None:
     if m.num_states != 1 or m.num_branches != 1:
-        raise ValueError(f"observed_classes: needs a flat model (X = 1, K = 1), got X = {m.num_states}, K = {m.num_branches}")
+        raise ValueError(f"coadapt.planning.factoring: needs a flat model (X = 1, K = 1), got X = {m.num_states}, "
+                         f"K = {m.num_branches}")
 
 
 class FlatStart(NamedTuple):
@@ -298,18 +298,19 @@ def point_based_flat(flat: FlatStart, **options):
     r = point_based(f.momdp, root=Root(*f.root), **options)
     low = r.bounds.lower
     vectors, actions = flat_lower_set(f, low.vectors, low.actions, low.count, blind, np.arange(num_a))
-    n = vectors.shape[0]
     empty = np.zeros((1, 1, num_s), vectors.dtype)
     upper = UpperSet(empty, np.zeros((1, 1), vectors.dtype), np.zeros(1, np.int32), empty, np.zeros((1, 1), vectors.dtype),
                      fib[None].astype(vectors.dtype), fib.max(0)[None].astype(vectors.dtype))
-    lower = LowerSet(vectors[None], actions[None], np.asarray([n], np.int32), np.zeros((1, n, num_s), vectors.dtype),
-                     np.full((1, n, 1, m.num_observations), -1, np.int32))  # no witnesses or continuations: not pruned again
+
+    def flat_set(vectors, actions):  # no witnesses or continuations: it is not pruned again
+        n = vectors.shape[0]
+        return LowerSet(vectors[None], actions[None].astype(np.int32), np.asarray([n], np.int32),
+                        np.zeros((1, n, num_s), vectors.dtype), np.full((1, n, 1, m.num_observations), -1, np.int32))
+
     # the flat model's own backup at its start: its alpha joins the set, so the flat policy's first action is the bound's
     b0 = np.asarray(m.initial_belief, vectors.dtype)
-    alpha, action, value, _ = backup(t, lower, upper, 0, b0)
-    vectors, actions = np.concatenate([vectors, np.asarray(alpha)[None]]), np.append(actions, int(action)).astype(np.int32)
-    lower = LowerSet(vectors[None], actions[None], np.asarray([n + 1], np.int32), np.zeros((1, n + 1, num_s), vectors.dtype),
-                     np.full((1, n + 1, 1, m.num_observations), -1, np.int32))
+    alpha, action, value, _ = backup(t, flat_set(vectors, actions), upper, 0, b0)
+    lower = flat_set(np.concatenate([vectors, np.asarray(alpha)[None]]), np.append(actions, int(action)))
     lb = max(r.lower_bound, float(value))
     ub = min(r.upper_bound, float((fib @ np.asarray(m.initial_belief, np.float64)).max()))
     bounds = PointBounds(lower, upper, r.bounds.rounds, r.bounds.history)

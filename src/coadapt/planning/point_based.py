@@ -596,7 +596,7 @@ def point_based(momdp: MOMDP, *, time_limit: float = 60.0, gap_tol: float = 1e-3
     t = point_tables(m, dtype)
     lower, upper = _initial_sets(m, t, slots)
     if root is not None:
-        root = Root(*(jnp.asarray(v, jnp.int32 if i == 1 else dtype) for i, v in enumerate(root)))
+        root = Root(*(jnp.asarray(v, jnp.int32 if f == "x" else dtype) for f, v in zip(Root._fields, root)))
     elif start_weights is None:
         root = plain_root([int(m.initial_state)], [1.0], m.initial_belief, dtype)
     else:
